@@ -1,0 +1,1 @@
+//! ilc-core (under construction).

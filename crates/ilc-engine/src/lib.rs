@@ -1,0 +1,1 @@
+//! ilc-engine (under construction).

@@ -1,0 +1,1 @@
+//! ilc-slurm (under construction).

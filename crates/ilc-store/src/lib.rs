@@ -1,0 +1,1 @@
+//! ilc-store (under construction).

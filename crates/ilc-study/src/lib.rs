@@ -1,0 +1,1 @@
+//! ilc-study (under construction).

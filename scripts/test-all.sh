@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# The whole ilc-sweep test suite, from a fresh checkout: installs what the tests need (a Python venv for the
+# Parquet reader tests, the notebook and the NumPy baseline check), then runs every Rust test (unit, property,
+# snapshot, end-to-end, localhost-Slurm) and the doc tests. `.ci/run` calls exactly this script.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+
+echo "== formatting"
+cargo fmt --all -- --check
+
+echo "== python venv (.venv) for reader tests"
+if [ ! -x .venv/bin/python ]; then
+  python3 -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python-requirements.txt
+export ILC_PYTHON="$root/.venv/bin/python"
+
+echo "== doc tests"
+cargo test --workspace --doc --quiet
+
+echo "== all tests (nextest)"
+cargo nextest run --workspace --profile ci
