@@ -1,1 +1,66 @@
-//! ilc-core (under construction).
+//! ilc-core: the numeric heart of ilc-sweep.
+//!
+//! Plants (continuous/discrete state space, SISO transfer functions), zero-order hold
+//! through a Padé scaling-and-squaring matrix exponential, Markov parameters and the
+//! lifted (block lower-triangular Toeplitz) plant, closed-loop operators with
+//! current-trial feedback, the learning laws in normalised form, signal norms,
+//! convergence bounds, the exact spectral radius of the trial recursion, an independent
+//! time-domain simulator, and the one-job runner with its batched (one GEMM per trial)
+//! form behind an explicit kernel seam. No I/O, no threads.
+//!
+//! ```
+//! use ilc_core::*;
+//!
+//! // E3 of the publication: a regular system (D = 1), fast law, dt = 0.01 on [0, 2].
+//! let plant = ContinuousPlant::from_rows(
+//!     &[vec![-2.0, 3.0], vec![0.0, 1.0]],
+//!     &[vec![1.0], vec![0.0]],
+//!     &[vec![2.0, 0.0]],
+//!     &[vec![1.0]],
+//! )?
+//! .zoh(0.01)?;
+//! let n = samples_for_horizon(2.0, 0.01)?;
+//! let law = Law::Fast.normalise(&Gains::scalars(0.3, 0.1, 0.2, 0.1), 1, 1)?;
+//! let op = Operator::new(&plant, n, Lead::Auto, &law.k2)?;
+//! let yd = faer::Mat::from_fn(n, 1, |i, _| (5.0 * 0.01 * i as f64).sin());
+//! let settings = RunSettings { max_trials: 30, tolerance: 1e-8, ..RunSettings::default() };
+//! let job = JobInput { reference: yd.as_ref(), initial_input: None, x0: None, law: &law, settings: &settings, seed: 1 };
+//! let outcome = run_job(&op, &job);
+//! assert_eq!(outcome.lead, 0);
+//! assert!(outcome.bounds.spectral_radius < 1.0);
+//! # Ok::<(), CoreError>(())
+//! ```
+
+mod dense;
+
+pub mod bounds;
+pub mod error;
+pub mod expm;
+pub mod kernel;
+pub mod law;
+pub mod markov;
+pub mod norm;
+pub mod operator;
+pub mod plant;
+pub mod quadrature;
+pub mod rng;
+pub mod runner;
+pub mod simulate;
+
+pub use bounds::{quadratic_roots, spectral_radius, Bounds};
+pub use error::CoreError;
+pub use expm::{expm, zoh};
+pub use kernel::{DenseLifted, Kernel, TrialKernel};
+pub use law::{E0Convention, Gain, Gains, Law, NormalisedLaw};
+pub use markov::{free_response, lifted_plant, markov_parameters, relative_degree};
+pub use norm::Norm;
+pub use operator::{Lead, Operator};
+pub use plant::{
+    mat_from_rows, samples_for_horizon, ContinuousPlant, DiscretePlant, TransferFunction,
+};
+pub use rng::{Gaussian, SplitMix64};
+pub use runner::{
+    run_batch, run_batch_with_kernel, run_job, JobInput, JobOutcome, Perturbation, RatioCheck,
+    RunSettings, Termination, TrialSignals,
+};
+pub use simulate::{simulate_time_domain, SimulatedTrial, Simulation};

@@ -1,0 +1,315 @@
+//! Convergence bounds (ilc-math.md §5) and the exact spectral radius of the trial recursion.
+//!
+//! Notation: lam = lead, N samples, h_j the Markov blocks, ĥ_j = h_(lam+j) the blocks the
+//! shifted learning terms see, nc = N - lam controllable samples. On the controllable
+//! samples the trial recursion is
+//!
+//! ```text
+//! (I + G K2) e_{k+1} = (I - Q) e_k - P e_{k-1}
+//! ```
+//!
+//! with Q, P block lower-triangular Toeplitz: q_j = ĥ_j K1 + (ĥ_j - ĥ_(j-1)) Kd / dt
+//! (ĥ_(-1) = 0; Kd only for PD), p_j = ĥ_j Ld1. For lam = 0 this is the publication's
+//! Theorem 1 setting; for lam > 0 it is the natural extension to the controllable samples
+//! (exact when the error on the first lam samples is zero). All norms are the induced
+//! infinity norm.
+//!
+//! - `rho_minus` = 1 / ||(I + h_0 K2)^-1|| - sum_{j=1}^{nc-1} ||h_j K2||  (valid lower bound)
+//! - `rho_minus_paper` = ||I + h_0 K2|| - same sum (as printed; equal for SISO)
+//! - `rho_1` = ||p_0|| + sum_{j>=1} ||p_j||,  `rho_2` = ||I - q_0|| + sum_{j>=1} ||q_j||
+//! - `rho_bar` = (rho_1 + rho_2) / rho_minus; `rho_bar_paper` uses the printed K1 = Lp1 + Ld1 + Ld2
+//!   and the printed rho_minus.
+
+use crate::dense::{identity_minus, inf_norm, mul};
+use crate::expm::expm;
+use crate::law::{Law, NormalisedLaw};
+use crate::markov::markov_block;
+use crate::operator::Operator;
+use crate::quadrature::integrate;
+use faer::{Mat, MatRef};
+
+/// All bound quantities of one (operator, law).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bounds {
+    /// Lead lam the bounds were computed for.
+    pub lead: usize,
+    /// Discrete kernel norm of the feedback term, sum_{j=1}^{nc-1} ||h_j K2||.
+    pub kappa_k2: f64,
+    /// sum_{j=1}^{nc-1} ||ĥ_j K1||.
+    pub kappa_k1: f64,
+    /// sum_{j=1}^{nc-1} ||ĥ_j Ld1||.
+    pub kappa_ld1: f64,
+    /// Valid lower bound 1/||(I + D K2)^-1|| - kappa_k2 (must be > 0).
+    pub rho_minus: f64,
+    /// As printed: ||I + D K2|| - kappa_k2 (equals `rho_minus` for SISO).
+    pub rho_minus_paper: f64,
+    /// ||ĥ_0 Ld1|| + kappa_ld1.
+    pub rho_1: f64,
+    /// ||I - q_0|| + sum ||q_j|| with the re-derived K1 = Lp1 - Ld1 + Ld2.
+    pub rho_2: f64,
+    /// rho_2 with the printed K1 = Lp1 + Ld1 + Ld2.
+    pub rho_2_paper: f64,
+    /// (rho_1 + rho_2) / rho_minus; +inf when rho_minus <= 0.
+    pub rho_bar: f64,
+    /// (rho_1 + rho_2_paper) / rho_minus_paper; +inf when rho_minus_paper <= 0.
+    pub rho_bar_paper: f64,
+    /// rho_minus > 0 and rho_bar < 1: the sufficient condition holds.
+    pub theorem_holds: bool,
+    /// The same with the printed quantities.
+    pub theorem_holds_paper: bool,
+    /// P-type Lp condition with gain Lp1: ||I - ĥ_0 Lp1|| + sum_{j>=1} ||ĥ_j Lp1|| (< 1: monotone).
+    pub rho_p_type: f64,
+    /// Classical lambda-norm condition ||I - ĥ_0 Lp1|| (< 1: asymptotic convergence of P-type).
+    pub lambda_condition: f64,
+    /// PD-type law only: the discrete condition ||I - q_0|| + sum ||q_j|| (= rho_2 for PD).
+    pub rho_pd: Option<f64>,
+    /// PD-type law on a continuous plant: Note 2's ||I - C B Ld|| + int_0^T ||C e^(A t)(A B Ld + B Lp)|| dt.
+    pub pd_note2_continuous: Option<f64>,
+    /// Continuous plants: int_0^T ||C e^(A t) B K2|| dt (adaptive quadrature), T = (N - 1) dt.
+    pub kappa_k2_continuous: Option<f64>,
+    /// Continuous plants: int_0^T ||C e^(A t) B K1|| dt.
+    pub kappa_k1_continuous: Option<f64>,
+    /// Continuous plants: int_0^T ||C e^(A t) B Ld1|| dt.
+    pub kappa_ld1_continuous: Option<f64>,
+    /// max |mu| over the roots of det((I + D K2) mu^2 - (I - q_0) mu + p_0) = 0: the exact
+    /// asymptotic convergence rate of the trial recursion on the controllable samples.
+    pub spectral_radius: f64,
+}
+
+impl Bounds {
+    /// Bounds that could not be computed (all NaN / false / None), for rejected jobs.
+    pub fn unavailable() -> Self {
+        Self {
+            lead: 0,
+            kappa_k2: f64::NAN,
+            kappa_k1: f64::NAN,
+            kappa_ld1: f64::NAN,
+            rho_minus: f64::NAN,
+            rho_minus_paper: f64::NAN,
+            rho_1: f64::NAN,
+            rho_2: f64::NAN,
+            rho_2_paper: f64::NAN,
+            rho_bar: f64::NAN,
+            rho_bar_paper: f64::NAN,
+            theorem_holds: false,
+            theorem_holds_paper: false,
+            rho_p_type: f64::NAN,
+            lambda_condition: f64::NAN,
+            rho_pd: None,
+            pd_note2_continuous: None,
+            kappa_k2_continuous: None,
+            kappa_k1_continuous: None,
+            kappa_ld1_continuous: None,
+            spectral_radius: f64::NAN,
+        }
+    }
+
+    /// Computes every bound of `law` on `op`; with `continuous`, also the continuous
+    /// integrals when the plant came from [`crate::ContinuousPlant::zoh`].
+    pub fn compute(op: &Operator, law: &NormalisedLaw, continuous: bool) -> Self {
+        let m = op.n_outputs();
+        let n = op.n_samples();
+        let lam = op.lead();
+        let nc = n - lam;
+        let dt = op.dt();
+        let markov = op.markov();
+        let hat = |j: usize| markov_block(markov, m, lam + j);
+
+        let kappa_k2: f64 = (1..nc)
+            .map(|j| inf_norm(mul(markov_block(markov, m, j), op.k2()).as_ref()))
+            .sum();
+        let kappa_of = |k: MatRef<'_, f64>| -> f64 {
+            (1..nc).map(|j| inf_norm(mul(hat(j), k).as_ref())).sum()
+        };
+        let kappa_k1 = kappa_of(law.k1.as_ref());
+        let kappa_ld1 = kappa_of(law.ld1.as_ref());
+
+        let inv_norm = inf_norm(op.feedthrough_inv());
+        let rho_minus = 1.0 / inv_norm - kappa_k2;
+        let rho_minus_paper = inf_norm(op.feedthrough()) - kappa_k2;
+        let rho_1 = inf_norm(mul(hat(0), law.ld1.as_ref()).as_ref()) + kappa_ld1;
+
+        // The e_k operator Q: blocks q_j = ĥ_j K1 + (ĥ_j - ĥ_(j-1)) Kd / dt.
+        let q_block = |k1: MatRef<'_, f64>, j: usize| -> Mat<f64> {
+            let mut q = mul(hat(j), k1);
+            if let Some(kd) = &law.kd {
+                let hd = mul(hat(j), kd.as_ref());
+                let hp = if j > 0 {
+                    mul(hat(j - 1), kd.as_ref())
+                } else {
+                    Mat::zeros(hd.nrows(), hd.ncols())
+                };
+                q = Mat::from_fn(q.nrows(), q.ncols(), |a, b| {
+                    q[(a, b)] + (hd[(a, b)] - hp[(a, b)]) / dt
+                });
+            }
+            q
+        };
+        let rho_2_of = |k1: MatRef<'_, f64>| -> (f64, Mat<f64>) {
+            let q0 = q_block(k1, 0);
+            let head = inf_norm(identity_minus(q0.as_ref()).as_ref());
+            let tail: f64 = (1..nc).map(|j| inf_norm(q_block(k1, j).as_ref())).sum();
+            (head + tail, q0)
+        };
+        let (rho_2, q0) = rho_2_of(law.k1.as_ref());
+        let (rho_2_paper, _) = rho_2_of(law.k1_paper.as_ref());
+        let ratio = |num: f64, den: f64| if den > 0.0 { num / den } else { f64::INFINITY };
+        let rho_bar = ratio(rho_1 + rho_2, rho_minus);
+        let rho_bar_paper = ratio(rho_1 + rho_2_paper, rho_minus_paper);
+
+        let lambda_condition =
+            inf_norm(identity_minus(mul(hat(0), law.lp1.as_ref()).as_ref()).as_ref());
+        let rho_p_type = lambda_condition + kappa_of(law.lp1.as_ref());
+        let rho_pd = (law.law == Law::PdType).then_some(rho_2);
+
+        let p0 = mul(hat(0), law.ld1.as_ref());
+        let spectral_radius = spectral_radius(
+            op.feedthrough(),
+            identity_minus(q0.as_ref()).as_ref(),
+            p0.as_ref(),
+        );
+
+        let mut out = Self {
+            lead: lam,
+            kappa_k2,
+            kappa_k1,
+            kappa_ld1,
+            rho_minus,
+            rho_minus_paper,
+            rho_1,
+            rho_2,
+            rho_2_paper,
+            rho_bar,
+            rho_bar_paper,
+            theorem_holds: rho_minus > 0.0 && rho_bar < 1.0,
+            theorem_holds_paper: rho_minus_paper > 0.0 && rho_bar_paper < 1.0,
+            rho_p_type,
+            lambda_condition,
+            rho_pd,
+            pd_note2_continuous: None,
+            kappa_k2_continuous: None,
+            kappa_k1_continuous: None,
+            kappa_ld1_continuous: None,
+            spectral_radius,
+        };
+        if continuous {
+            if let Some(cp) = op.plant().continuous_source() {
+                let horizon = (n - 1) as f64 * dt;
+                let kc = |k: MatRef<'_, f64>| continuous_kappa(cp.a(), cp.b(), cp.c(), k, horizon);
+                out.kappa_k2_continuous = Some(kc(op.k2()));
+                out.kappa_k1_continuous = Some(kc(law.k1.as_ref()));
+                out.kappa_ld1_continuous = Some(kc(law.ld1.as_ref()));
+                if law.law == Law::PdType {
+                    out.pd_note2_continuous = Some(pd_note2(cp.a(), cp.b(), cp.c(), law, horizon));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// int_0^T ||C e^(A t) B K||_inf dt by adaptive Gauss–Kronrod quadrature (relative tolerance 1e-10).
+pub fn continuous_kappa(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    c: MatRef<'_, f64>,
+    k: MatRef<'_, f64>,
+    horizon: f64,
+) -> f64 {
+    let bk = mul(b, k);
+    kernel_integral(a, c, bk.as_ref(), horizon)
+}
+
+/// int_0^T ||C e^(A t) M|| dt.
+fn kernel_integral(
+    a: MatRef<'_, f64>,
+    c: MatRef<'_, f64>,
+    mm: MatRef<'_, f64>,
+    horizon: f64,
+) -> f64 {
+    let n = a.nrows();
+    let f = |t: f64| {
+        let at = Mat::from_fn(n, n, |i, j| a[(i, j)] * t);
+        match expm(at.as_ref()) {
+            Ok(e) => inf_norm(mul(mul(c, e.as_ref()).as_ref(), mm).as_ref()),
+            Err(_) => f64::INFINITY,
+        }
+    };
+    integrate(f, 0.0, horizon, 1e-14, 1e-10).value
+}
+
+/// The publication's Note 2: ||I - C B Ld|| + int_0^T ||C e^(A t)(A B Ld + B Lp)|| dt.
+fn pd_note2(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    c: MatRef<'_, f64>,
+    law: &NormalisedLaw,
+    horizon: f64,
+) -> f64 {
+    let ld = law
+        .kd
+        .clone()
+        .unwrap_or_else(|| Mat::zeros(law.k1.nrows(), law.k1.ncols()));
+    let cbld = mul(mul(c, b).as_ref(), ld.as_ref());
+    let head = inf_norm(identity_minus(cbld.as_ref()).as_ref());
+    let abld = mul(mul(a, b).as_ref(), ld.as_ref());
+    let blp = mul(b, law.k1.as_ref());
+    let mm = Mat::from_fn(abld.nrows(), abld.ncols(), |i, j| {
+        abld[(i, j)] + blp[(i, j)]
+    });
+    head + kernel_integral(a, c, mm.as_ref(), horizon)
+}
+
+/// max |mu| over det(m0 mu^2 - alpha mu + beta) = 0 (all m x m).
+///
+/// SISO: the quadratic's roots in closed form; MIMO: eigenvalues of the 2m x 2m block
+/// companion [[m0^-1 alpha, -m0^-1 beta], [I, 0]]. NaN if the eigen solver fails.
+pub fn spectral_radius(m0: MatRef<'_, f64>, alpha: MatRef<'_, f64>, beta: MatRef<'_, f64>) -> f64 {
+    let m = m0.nrows();
+    if m == 1 {
+        return quadratic_max_root(m0[(0, 0)], alpha[(0, 0)], beta[(0, 0)]);
+    }
+    let a = crate::dense::solve(m0, alpha);
+    let b = crate::dense::solve(m0, beta);
+    let comp = Mat::from_fn(2 * m, 2 * m, |i, j| match (i < m, j < m) {
+        (true, true) => a[(i, j)],
+        (true, false) => -b[(i, j - m)],
+        (false, true) => {
+            if i - m == j {
+                1.0
+            } else {
+                0.0
+            }
+        }
+        (false, false) => 0.0,
+    });
+    match comp.eigenvalues() {
+        Ok(ev) => ev.iter().map(|z| z.re.hypot(z.im)).fold(0.0, f64::max),
+        Err(_) => f64::NAN,
+    }
+}
+
+/// Largest |mu| among the roots of a mu^2 - b mu + c = 0 (a != 0).
+pub fn quadratic_max_root(a: f64, b: f64, c: f64) -> f64 {
+    let (r1, r2) = quadratic_roots(a, b, c);
+    r1.0.hypot(r1.1).max(r2.0.hypot(r2.1))
+}
+
+/// Roots (re, im) of a mu^2 - b mu + c = 0, computed without cancellation.
+pub fn quadratic_roots(a: f64, b: f64, c: f64) -> ((f64, f64), (f64, f64)) {
+    let disc = b * b - 4.0 * a * c;
+    if disc >= 0.0 {
+        let s = disc.sqrt();
+        let q = 0.5 * (b + b.signum() * s);
+        if q == 0.0 {
+            return ((0.0, 0.0), (0.0, 0.0));
+        }
+        let r1 = q / a;
+        let r2 = c / q;
+        ((r1, 0.0), (r2, 0.0))
+    } else {
+        let re = b / (2.0 * a);
+        let im = (-disc).sqrt() / (2.0 * a);
+        ((re, im), (re, -im))
+    }
+}

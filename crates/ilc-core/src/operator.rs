@@ -1,0 +1,270 @@
+//! The lifted operators of one (plant, N, lead, K2): built once, shared by many jobs.
+
+use crate::bounds::Bounds;
+use crate::dense::{identity_plus, inverse_with_condition, mul};
+use crate::error::CoreError;
+use crate::law::NormalisedLaw;
+use crate::markov::{block_toeplitz_lower, free_response, markov_parameters, relative_degree};
+use crate::plant::{check_finite, DiscretePlant};
+use faer::{Mat, MatRef};
+
+/// Condition number of `I + D K2` above which the current-trial loop counts as ill-posed.
+pub const FEEDTHROUGH_CONDITION_LIMIT: f64 = 1e12;
+
+/// Which lead (shift of the learning terms) to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Lead {
+    /// The plant's relative degree, detected from the Markov parameters.
+    #[default]
+    Auto,
+    /// A fixed lead (may differ from the relative degree; the bounds then say what it does).
+    Fixed(usize),
+}
+
+/// Precomputed lifted operators for one (plant, N, lead, K2).
+///
+/// Holds the Markov parameters, the lifted plant G, the free response O, and the
+/// closed-loop operators T = (I + G K2)^-1 G and S = (I + G K2)^-1, computed block by
+/// block with forward substitution over the Markov blocks (I + G K2 is block
+/// lower-triangular Toeplitz, so T and S are too); no dense general inverse is formed.
+#[derive(Debug, Clone)]
+pub struct Operator {
+    plant: DiscretePlant,
+    n_samples: usize,
+    relative_degree: Option<usize>,
+    lead: usize,
+    k2: Mat<f64>,
+    markov: Mat<f64>,
+    g: Mat<f64>,
+    free: Mat<f64>,
+    /// [T | -S], N m x (N r + N m).
+    closed: Mat<f64>,
+    t_blocks: Mat<f64>,
+    s_blocks: Mat<f64>,
+    feedthrough: Mat<f64>,
+    feedthrough_inv: Mat<f64>,
+    feedthrough_condition: f64,
+}
+
+impl Operator {
+    /// Builds the operators for `plant` on `n_samples` samples with current-trial gain `k2` (r x m).
+    ///
+    /// Errors: K2 of the wrong shape or non-finite; no input-output coupling on the horizon
+    /// (with `Lead::Auto`); fewer than lead + 1 samples; `I + D K2` singular
+    /// (condition number above [`FEEDTHROUGH_CONDITION_LIMIT`]).
+    pub fn new(
+        plant: &DiscretePlant,
+        n_samples: usize,
+        lead: Lead,
+        k2: &Mat<f64>,
+    ) -> Result<Self, CoreError> {
+        let m = plant.n_outputs();
+        let r = plant.n_inputs();
+        if k2.nrows() != r || k2.ncols() != m {
+            return Err(CoreError::GainShape {
+                gain: "K2",
+                rows: k2.nrows(),
+                cols: k2.ncols(),
+                expected_rows: r,
+                expected_cols: m,
+            });
+        }
+        check_finite("K2", k2.as_ref())?;
+        if n_samples == 0 {
+            return Err(CoreError::HorizonTooShort { n_samples, lead: 0 });
+        }
+        let markov = markov_parameters(plant, n_samples);
+        check_finite("Markov parameters", markov.as_ref())?;
+        let relative_degree = relative_degree(markov.as_ref(), m);
+        let lead = match lead {
+            Lead::Fixed(l) => l,
+            Lead::Auto => relative_degree.ok_or(CoreError::NoInputOutputCoupling { n_samples })?,
+        };
+        if lead >= n_samples {
+            return Err(CoreError::HorizonTooShort { n_samples, lead });
+        }
+        let feedthrough = identity_plus(mul(plant.d(), k2.as_ref()).as_ref());
+        let (feedthrough_inv, feedthrough_condition) = inverse_with_condition(feedthrough.as_ref());
+        if !(feedthrough_condition <= FEEDTHROUGH_CONDITION_LIMIT) {
+            return Err(CoreError::SingularFeedthrough {
+                condition: feedthrough_condition,
+            });
+        }
+        let (t_blocks, s_blocks) =
+            closed_loop_blocks(markov.as_ref(), m, r, k2.as_ref(), feedthrough_inv.as_ref());
+        let g = block_toeplitz_lower(markov.as_ref(), m);
+        let t = block_toeplitz_lower(t_blocks.as_ref(), m);
+        let s = block_toeplitz_lower(s_blocks.as_ref(), m);
+        let nr = n_samples * r;
+        let nm = n_samples * m;
+        let closed = Mat::from_fn(nm, nr + nm, |i, j| {
+            if j < nr {
+                t[(i, j)]
+            } else {
+                -s[(i, j - nr)]
+            }
+        });
+        let free = free_response(plant, n_samples);
+        Ok(Self {
+            plant: plant.clone(),
+            n_samples,
+            relative_degree,
+            lead,
+            k2: k2.clone(),
+            markov,
+            g,
+            free,
+            closed,
+            t_blocks,
+            s_blocks,
+            feedthrough,
+            feedthrough_inv,
+            feedthrough_condition,
+        })
+    }
+
+    /// The discrete plant.
+    pub fn plant(&self) -> &DiscretePlant {
+        &self.plant
+    }
+    /// Number of samples N.
+    pub fn n_samples(&self) -> usize {
+        self.n_samples
+    }
+    /// Outputs m.
+    pub fn n_outputs(&self) -> usize {
+        self.plant.n_outputs()
+    }
+    /// Inputs r.
+    pub fn n_inputs(&self) -> usize {
+        self.plant.n_inputs()
+    }
+    /// Sampling step.
+    pub fn dt(&self) -> f64 {
+        self.plant.dt()
+    }
+    /// The relative degree detected from the Markov parameters (`None`: no coupling).
+    pub fn relative_degree(&self) -> Option<usize> {
+        self.relative_degree
+    }
+    /// The lead lam used by the learning terms.
+    pub fn lead(&self) -> usize {
+        self.lead
+    }
+    /// The current-trial feedback gain K2 (r x m).
+    pub fn k2(&self) -> MatRef<'_, f64> {
+        self.k2.as_ref()
+    }
+    /// Stacked Markov parameters h_0..h_(N-1), (N m) x r.
+    pub fn markov(&self) -> MatRef<'_, f64> {
+        self.markov.as_ref()
+    }
+    /// Lifted plant G (N m x N r).
+    pub fn g(&self) -> MatRef<'_, f64> {
+        self.g.as_ref()
+    }
+    /// Free response O (N m x n).
+    pub fn free_response(&self) -> MatRef<'_, f64> {
+        self.free.as_ref()
+    }
+    /// T = (I + G K2)^-1 G (N m x N r).
+    pub fn t(&self) -> MatRef<'_, f64> {
+        self.closed
+            .as_ref()
+            .subcols(0, self.n_samples * self.n_inputs())
+    }
+    /// S = (I + G K2)^-1 (N m x N m), as a new matrix (the operator stores -S).
+    pub fn s(&self) -> Mat<f64> {
+        let nr = self.n_samples * self.n_inputs();
+        let nm = self.n_samples * self.n_outputs();
+        Mat::from_fn(nm, nm, |i, j| -self.closed[(i, nr + j)])
+    }
+    /// [T | -S] (N m x (N r + N m)): `e = S r - T w = -[T | -S] [w; r]` in one product.
+    pub fn closed_loop_stacked(&self) -> MatRef<'_, f64> {
+        self.closed.as_ref()
+    }
+    /// Stacked Markov blocks of T ((N m) x r).
+    pub fn t_blocks(&self) -> MatRef<'_, f64> {
+        self.t_blocks.as_ref()
+    }
+    /// Stacked Markov blocks of S ((N m) x m).
+    pub fn s_blocks(&self) -> MatRef<'_, f64> {
+        self.s_blocks.as_ref()
+    }
+    /// I + D K2 (m x m).
+    pub fn feedthrough(&self) -> MatRef<'_, f64> {
+        self.feedthrough.as_ref()
+    }
+    /// (I + D K2)^-1 (m x m).
+    pub fn feedthrough_inv(&self) -> MatRef<'_, f64> {
+        self.feedthrough_inv.as_ref()
+    }
+    /// Infinity-norm condition number of I + D K2.
+    pub fn feedthrough_condition(&self) -> f64 {
+        self.feedthrough_condition
+    }
+
+    /// Convergence bounds and spectral radius of `law` on this operator (no continuous integrals).
+    pub fn bounds(&self, law: &NormalisedLaw) -> Bounds {
+        Bounds::compute(self, law, false)
+    }
+}
+
+/// Block forward substitution for the Markov blocks of T and S.
+///
+/// With M_0 = I + D K2 and M_j = h_j K2 (j >= 1), (I + G K2) X = Y for block Toeplitz
+/// X, Y reduces to x_j = M_0^-1 (y_j - sum_{i=1}^{j} M_i x_{j-i}); Y = G gives T, Y = I gives S.
+fn closed_loop_blocks(
+    markov: MatRef<'_, f64>,
+    m: usize,
+    r: usize,
+    k2: MatRef<'_, f64>,
+    m0_inv: MatRef<'_, f64>,
+) -> (Mat<f64>, Mat<f64>) {
+    let n = markov.nrows() / m;
+    let w = r + m;
+    // mk[j] = h_j K2 (m x m), stacked.
+    let mk = mul(markov, k2);
+    let k2_zero = (0..k2.ncols()).all(|j| (0..k2.nrows()).all(|i| k2[(i, j)] == 0.0));
+    // x stacked: block j is m x (r + m) = [t_j | s_j].
+    let mut x = Mat::<f64>::zeros(n * m, w);
+    let mut acc = Mat::<f64>::zeros(m, w);
+    for j in 0..n {
+        for a in 0..m {
+            for c in 0..r {
+                acc[(a, c)] = markov[(j * m + a, c)];
+            }
+            for c in 0..m {
+                acc[(a, r + c)] = if j == 0 && a == c { 1.0 } else { 0.0 };
+            }
+        }
+        if !k2_zero {
+            for i in 1..=j {
+                let mi = i * m;
+                let xj = (j - i) * m;
+                for a in 0..m {
+                    for b in 0..m {
+                        let coef = mk[(mi + a, b)];
+                        if coef != 0.0 {
+                            for c in 0..w {
+                                acc[(a, c)] -= coef * x[(xj + b, c)];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for a in 0..m {
+            for c in 0..w {
+                let mut s = 0.0;
+                for b in 0..m {
+                    s += m0_inv[(a, b)] * acc[(b, c)];
+                }
+                x[(j * m + a, c)] = s;
+            }
+        }
+    }
+    let t = x.as_ref().subcols(0, r).to_owned();
+    let s = x.as_ref().subcols(r, m).to_owned();
+    (t, s)
+}
