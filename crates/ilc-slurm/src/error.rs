@@ -118,6 +118,14 @@ pub enum SlurmError {
         /// What scontrol printed on stderr.
         stderr: String,
     },
+    /// The options record written beside the scripts cannot be read back.
+    #[error("{}: not an ilc-slurm options record ({reason}); rerun `ilc-sweep slurm` to rewrite it", path.display())]
+    BadRecord {
+        /// The record file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// Writing a script (or creating its folder) failed.
     #[error("{}: {source}", path.display())]
     Io {

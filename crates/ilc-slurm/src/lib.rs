@@ -57,6 +57,6 @@ pub use coverage::{Coverage, Duplicate, ShardProgress, ShardState, Unexpected};
 pub use error::SlurmError;
 pub use script::{
     render, sh_quote, ArrayScript, MaxArraySizeSource, SbatchOptions, SbatchPlan,
-    DEFAULT_SIGNAL_LEAD_SECS, SLURM_DIR_NAME,
+    DEFAULT_SIGNAL_LEAD_SECS, OPTIONS_FILE, SLURM_DIR_NAME,
 };
 pub use time::TimeLimit;

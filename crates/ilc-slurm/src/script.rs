@@ -19,8 +19,16 @@ pub const DEFAULT_SIGNAL_LEAD_SECS: u32 = 120;
 /// pyarrow from reading it as data).
 pub const SLURM_DIR_NAME: &str = "_slurm";
 
+/// The file, in the script folder, recording the options the scripts were rendered from, so that
+/// `collect` can rebuild the plan and print resubmission commands.
+pub const OPTIONS_FILE: &str = "options.json";
+
+/// Version of the options record's layout.
+const OPTIONS_FORMAT: u32 = 1;
+
 /// Where a MaxArraySize came from, for the script header.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum MaxArraySizeSource {
     /// Read from `scontrol show config` on the cluster.
     Cluster,
@@ -31,7 +39,8 @@ pub enum MaxArraySizeSource {
 }
 
 /// What to run and how to ask Slurm for it.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SbatchOptions {
     /// The study file (absolute).
     pub study: PathBuf,
@@ -86,6 +95,55 @@ impl SbatchOptions {
             script_dir: None,
         }
     }
+
+    /// Where the scripts of results folder `out_dir` go by default (`OUT/_slurm`).
+    pub fn default_script_dir(out_dir: &Path) -> PathBuf {
+        out_dir.join(SLURM_DIR_NAME)
+    }
+
+    /// The options as the JSON record [`SbatchPlan::write`] leaves beside the scripts.
+    pub fn to_record(&self) -> String {
+        let rec = OptionsRecord {
+            format: OPTIONS_FORMAT,
+            options: self.clone(),
+        };
+        // Serialising plain data with string keys cannot fail.
+        serde_json::to_string_pretty(&rec).unwrap_or_default() + "\n"
+    }
+
+    /// Reads back a record written by [`SbatchPlan::write`] (`path` names it in errors).
+    pub fn from_record(text: &str, path: &Path) -> Result<Self, SlurmError> {
+        let bad = |reason: String| SlurmError::BadRecord {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let rec: OptionsRecord = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+        if rec.format != OPTIONS_FORMAT {
+            return Err(bad(format!(
+                "format {} is not {OPTIONS_FORMAT}",
+                rec.format
+            )));
+        }
+        Ok(rec.options)
+    }
+
+    /// Loads the options that scripts for results folder `out_dir` were written with (from
+    /// `OUT/_slurm/options.json`); `Ok(None)` when no scripts were written there.
+    pub fn load(out_dir: &Path) -> Result<Option<Self>, SlurmError> {
+        let path = Self::default_script_dir(out_dir).join(OPTIONS_FILE);
+        match std::fs::read_to_string(&path) {
+            Ok(text) => Self::from_record(&text, &path).map(Some),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(SlurmError::Io { path, source }),
+        }
+    }
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OptionsRecord {
+    format: u32,
+    options: SbatchOptions,
 }
 
 /// One array's sbatch script.
@@ -114,13 +172,13 @@ pub struct SbatchPlan {
     pub script_dir: PathBuf,
     /// The folder the tasks' `%A_%a.out` logs go to; it must exist before the jobs start.
     pub log_dir: PathBuf,
-    /// The throttle, kept for resubmission commands.
-    pub throttle: Option<u32>,
+    /// The options the plan was rendered from (recorded beside the scripts by [`SbatchPlan::write`]).
+    pub options: SbatchOptions,
 }
 
 impl SbatchPlan {
-    /// Creates the script and log folders and writes every script (mode 0755 on Unix); returns the
-    /// paths written.
+    /// Creates the script and log folders, writes every script (mode 0755 on Unix) and the options
+    /// record ([`OPTIONS_FILE`]); returns the paths of the scripts written, the submit script last.
     pub fn write(&self) -> Result<Vec<PathBuf>, SlurmError> {
         for dir in [&self.script_dir, &self.log_dir] {
             std::fs::create_dir_all(dir).map_err(|source| SlurmError::Io {
@@ -138,6 +196,14 @@ impl SbatchPlan {
             write_executable(path, text)?;
             written.push(path.clone());
         }
+        let record = self.script_dir.join(OPTIONS_FILE);
+        let io = |source| SlurmError::Io {
+            path: record.clone(),
+            source,
+        };
+        let tmp = record.with_extension("tmp");
+        std::fs::write(&tmp, self.options.to_record()).map_err(io)?;
+        std::fs::rename(&tmp, &record).map_err(io)?;
         Ok(written)
     }
 
@@ -151,7 +217,7 @@ impl SbatchPlan {
             .map(|r| {
                 let spec = ArraySpec {
                     ids: r.task_ids,
-                    throttle: self.throttle,
+                    throttle: self.options.throttle,
                 };
                 format!(
                     "sbatch --array={spec} {}",
@@ -371,7 +437,7 @@ pub fn render(opts: &SbatchOptions) -> Result<SbatchPlan, SlurmError> {
         submit_text,
         script_dir,
         log_dir,
-        throttle: opts.throttle,
+        options: opts.clone(),
     })
 }
 

@@ -79,6 +79,19 @@ impl TimeLimit {
     }
 }
 
+impl serde::Serialize for TimeLimit {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for TimeLimit {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        TimeLimit::parse(&text).map_err(serde::de::Error::custom)
+    }
+}
+
 impl fmt::Display for TimeLimit {
     /// `HH:MM:SS`, or `D-HH:MM:SS` from one day on, or `UNLIMITED`.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

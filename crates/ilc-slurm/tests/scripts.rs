@@ -177,6 +177,7 @@ fn write_creates_folders_and_executable_scripts() {
     let plan = render(&o).unwrap();
     let written = plan.write().unwrap();
     assert_eq!(written.len(), 4, "3 arrays + submit.sh");
+    assert!(plan.script_dir.join("options.json").is_file());
     assert!(plan.log_dir.is_dir());
     for p in &written {
         let text = std::fs::read_to_string(p).unwrap();
@@ -195,7 +196,11 @@ fn write_creates_folders_and_executable_scripts() {
         .unwrap()
         .map(|e| e.unwrap().file_name())
         .collect();
-    assert_eq!(names.len(), 5, "{names:?}");
+    assert_eq!(
+        names.len(),
+        6,
+        "3 arrays, submit.sh, options.json, logs/: {names:?}"
+    );
 }
 
 #[test]
@@ -348,4 +353,74 @@ fn batch_shell_refuses_outside_slurm_and_out_of_range_tasks() {
         !dir.path().join("args").exists(),
         "the binary must not have run"
     );
+}
+
+#[test]
+fn options_record_round_trips_and_rebuilds_the_plan() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("results");
+    let mut o = SbatchOptions::new("/s/study.toml", &out, "/b/ilc-sweep", 9);
+    o.throttle = Some(2);
+    o.time = Some(TimeLimit::parse("2-00").unwrap());
+    o.partition = Some("short".into());
+    o.max_array_size = Some((4, MaxArraySizeSource::Cluster));
+    o.extra = vec!["--qos=low".into()];
+    let plan = render(&o).unwrap();
+    plan.write().unwrap();
+    let back = SbatchOptions::load(&out).unwrap().expect("record written");
+    assert_eq!(back, o);
+    // `collect` can rebuild the plan and print the commands that rerun shards 1 and 8.
+    let cmds = render(&back).unwrap().resubmit_commands(&[1, 8]).unwrap();
+    let s = out.join("_slurm");
+    assert_eq!(
+        cmds,
+        [
+            format!(
+                "sbatch --array=1%2 {}",
+                s.join("ilc-study.0.sbatch").display()
+            ),
+            format!(
+                "sbatch --array=0%2 {}",
+                s.join("ilc-study.2.sbatch").display()
+            ),
+        ]
+    );
+    assert_eq!(
+        SbatchOptions::load(dir.path()).unwrap(),
+        None,
+        "no record there"
+    );
+}
+
+#[test]
+fn damaged_records_are_errors_naming_the_file() {
+    let p = Path::new("/r/_slurm/options.json");
+    for (text, why) in [
+        ("{", "EOF"),
+        (r#"{"format": 2, "options": {}}"#, "missing field"),
+        ("[]", "invalid length 0"),
+    ] {
+        let e = SbatchOptions::from_record(text, p).unwrap_err().to_string();
+        assert!(
+            e.starts_with("/r/_slurm/options.json: not an ilc-slurm options record"),
+            "{e}"
+        );
+        assert!(e.contains(why), "{why}: {e}");
+    }
+    let good = SbatchOptions::new("/s.toml", "/o", "/b", 3).to_record();
+    let future = good.replace("\"format\": 1", "\"format\": 2");
+    let e = SbatchOptions::from_record(&future, p)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("format 2 is not 1"), "{e}");
+    let unknown = good.replace("\"shards\": 3", "\"shards\": 3, \"colour\": \"red\"");
+    let e = SbatchOptions::from_record(&unknown, p)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown field `colour`"), "{e}");
+    let bad_time = good.replace("\"time\": null", "\"time\": \"soon\"");
+    let e = SbatchOptions::from_record(&bad_time, p)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("--time 'soon'"), "{e}");
 }
