@@ -45,7 +45,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import scipy.linalg as sla
-import scipy.signal as ssig
+
+ssig = None  # scipy.signal, imported on first use (it alone takes about a second to import)
 
 pa.array(np.zeros(1))  # pyarrow imports pandas lazily on first use: pay that at import time, not in the timing
 
@@ -65,6 +66,15 @@ LAM_TOL = 1e-12
 # Below this many times the job's trial-1 norm a value is rounding noise (used for ratios/violations and as the
 # floor of the relative comparisons).
 NOISE_FLOOR = 1e-12
+
+
+def _signal():
+    global ssig
+    if ssig is None:
+        import scipy.signal
+
+        ssig = scipy.signal
+    return ssig
 
 
 def log(*a):
@@ -166,8 +176,18 @@ class Setup:
         self.d = float(self.D[0, 0])
         self.h_lam = float(self.h[self.lam]) if self.lam < self.N else 0.0
         self.kappa_unit = float(np.sum(np.abs(self.h[1:])))  # kappa(K) = |K| * sum_{j=1}^{N-1} |h_j|  (SISO)
-        num, den = ssig.ss2tf(self.Ad, self.Bd, self.C, self.D)
-        self.tf_num, self.tf_den = minreal_tf(np.atleast_1d(num[0]), den)
+        self._tf = None
+
+    def transfer_function(self):
+        """G(z) = num(z)/den(z) of the ZOH model (ss2tf), common pole/zero pairs cancelled.
+
+        For E3 the unstable mode x2 (eigenvalue e^dt) is uncontrollable; without the cancellation the filter
+        would carry a pole at e^dt cancelled only to rounding.
+        """
+        if self._tf is None:
+            num, den = _signal().ss2tf(self.Ad, self.Bd, self.C, self.D)
+            self._tf = minreal_tf(np.atleast_1d(num[0]), den)
+        return self._tf
 
     def lifted_G(self):
         return sla.toeplitz(self.h, np.zeros(self.N))
@@ -181,9 +201,9 @@ class Setup:
             r = sla.solve_triangular(M, self.yd, lower=True, check_finite=False)
             return {"method": method, "T": T, "r": r}
         if method == "lfilter":
-            num, den = self.tf_num, self.tf_den
+            num, den = self.transfer_function()
             a = den + K2 * num  # G / (1 + K2 G) = num / (den + K2 num);  1/(1 + K2 G) = den / (den + K2 num)
-            r = ssig.lfilter(den, a, self.yd)
+            r = _signal().lfilter(den, a, self.yd)
             return {"method": method, "b": num, "a": a, "r": r}
         raise ValueError(method)
 
@@ -219,6 +239,7 @@ def run_block(op, ld1, K1, K2, lam, N, dt, yd, trials, e0, update="error", keep_
         r = op["r"][None, :]
         yd_b = yd[None, :]
         b, a = op["b"], op["a"]
+        lfilter = _signal().lfilter
 
     def tsl(lo, hi):  # slice along the time axis
         s = [slice(None), slice(None)]
@@ -244,7 +265,7 @@ def run_block(op, ld1, K1, K2, lam, N, dt, yd, trials, e0, update="error", keep_
         if lifted:
             np.matmul(T, W, out=out)
         else:
-            out[...] = ssig.lfilter(b, a, W, axis=1)
+            out[...] = lfilter(b, a, W, axis=1)
 
     E = np.empty(shape)
     E[...] = yd_b  # trial 1: open loop with u_1 = 0 and x0 = 0, so e_1 = yd - G 0 = yd
