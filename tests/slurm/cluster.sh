@@ -42,6 +42,17 @@
 #   a zombie, so "stopped" means gone from /proc or state Z in /proc/PID/stat.
 # - Jobs keep running when slurmd stops, so stop cancels this cluster's jobs first and waits for the queue to
 #   empty before stopping slurmd, slurmctld and munged, in that order.
+# - Accounting is off, so sacct has nothing: a finished task's state and exit code come from
+#   `scontrol show job -o ID`, which keeps them for MinJobAge (300 s here; Slurm's default is 300 too).
+# - MaxArraySize is configurable (ILC_SLURM_MAX_ARRAY_SIZE): with 4, `sbatch --array=0-4` is refused
+#   ("Invalid job array specification"), which smoke.sh uses to prove the split into several arrays.
+# - `scancel --batch --signal=USR1 JOB` signals only the batch shells, the same path `--signal=B:USR1@T` takes;
+#   with `--time=1 --signal=B:USR1@50` the signal came 13 s after the start (Slurm checks about every 10-30 s,
+#   so it may come up to a minute early). A USR1 that arrives before the program has installed its handler
+#   kills it (the task ends FAILED with exit 0:10), so a signal handler must be the first thing a task installs.
+# Timings on this 2-core VM: install 10 s with fresh package lists (20 s when `apt-get update` has to fetch
+# them all), start 0.2-1.4 s (mostly waiting for the node to register as idle), stop under 1 s; a 4-task
+# array of trivial tasks finishes in about 3 s.
 set -euo pipefail
 
 STATE=${ILC_SLURM_STATE:-/tmp/ilc-slurm}
