@@ -10,6 +10,7 @@
 #     shards (read MaxArraySize from scontrol) split into arrays of 4+4+2 whose tasks run shards 0..9 exactly
 #     once, with --threads from SLURM_CPUS_PER_TASK, %A_%a logs, and throttle 1 holding across the chained
 #     arrays (no two tasks overlap although the node has room for two);
+#     squeue's tasks map back to their shards through the script each runs;
 #  3. resubmitting shards 3 and 7 with the printed commands (local task ids 3 of array 0 and 3 of array 1)
 #     reruns exactly those shards;
 #  4. USR1 sent to the batch shell (`scancel --batch --signal=USR1`, the path --signal=B: takes) reaches the
@@ -138,6 +139,13 @@ check "split read from the cluster" grep -q 'MaxArraySize 4 from scontrol show c
 t2=$SECONDS
 bash "$out/_slurm/submit.sh" | tee "$work/submitted"
 mapfile -t jobs < <(sed -n 's/.*array job \([0-9]*\)$/\1/p' "$work/submitted")
+# Right after submission (throttle 1, about 1 s a task) nearly all shards are queued: squeue --me, mapped
+# back to shards through each task's script, must show them once each, as pending or running.
+"$gen" "$work/study.toml" "$out" "$fake" 10 --max-array-size cluster --throttle 1 --queue >"$work/queue"
+sed 's/^/  queued: /' "$work/queue"
+check "squeue maps >= 8 of 10 shards to their tasks, once each, PENDING or RUNNING" bash -c "
+  [ \$(wc -l < $work/queue) -ge 8 ] && [ -z \"\$(cut -d' ' -f1 $work/queue | sort | uniq -d)\" ] &&
+  awk '\$1 < 0 || \$1 > 9 || (\$2 != \"PENDING\" && \$2 != \"RUNNING\" && \$2 != \"COMPLETING\") { exit 1 }' $work/queue"
 check "3 array jobs submitted" test "${#jobs[@]}" = 3
 wait_jobs "${jobs[@]}"
 echo "10 throttled tasks in $((SECONDS - t2)) s"

@@ -3,15 +3,18 @@
 //!
 //!     cargo run -p ilc-slurm --example write_sbatch -- STUDY OUT BINARY SHARDS \
 //!         [--max-array-size N|cluster] [--throttle K] [--cpus-per-task C] [--time T] [--signal-lead S]
-//!         [--resubmit SHARDS]
+//!         [--resubmit SHARDS] [--queue]
 //!
 //! Prints the paths written, one a line (the submit script last); with `--resubmit 3,7-9` writes nothing
-//! and prints the `sbatch --array=...` commands that rerun those (0-based, global) shards instead.
+//! and prints the `sbatch --array=...` commands that rerun those (0-based, global) shards instead; with
+//! `--queue` writes nothing and prints `SHARD STATE REASON ARRAY_JOB_ID` for each of the plan's shards in
+//! `squeue --me`.
 
 use std::process::ExitCode;
 
 use ilc_slurm::{
-    query_max_array_size, render, ArrayList, MaxArraySizeSource, SbatchOptions, TimeLimit,
+    query_max_array_size, query_queue, render, ArrayList, MaxArraySizeSource, SbatchOptions,
+    TimeLimit,
 };
 
 fn parse_u32(flag: &str, v: Option<String>) -> Result<u32, String> {
@@ -24,13 +27,14 @@ fn run() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
     let usage =
         "usage: write_sbatch STUDY OUT BINARY SHARDS [--max-array-size N|cluster] [--throttle K] \
-                 [--cpus-per-task C] [--time T] [--signal-lead S] [--resubmit SHARDS]";
+                 [--cpus-per-task C] [--time T] [--signal-lead S] [--resubmit SHARDS] [--queue]";
     let study = args.next().ok_or(usage)?;
     let out = args.next().ok_or(usage)?;
     let binary = args.next().ok_or(usage)?;
     let shards = parse_u32("SHARDS", args.next())?;
     let mut opts = SbatchOptions::new(study, out, binary, shards);
     let mut resubmit = None;
+    let mut queue = false;
     while let Some(flag) = args.next() {
         match flag.as_str() {
             "--max-array-size" => {
@@ -59,10 +63,18 @@ fn run() -> Result<(), String> {
                 let v = args.next().ok_or("--resubmit needs a list of shards")?;
                 resubmit = Some(ArrayList::parse(&v).map_err(|e| e.to_string())?);
             }
+            "--queue" => queue = true,
             other => return Err(format!("unknown argument '{other}'\n{usage}")),
         }
     }
     let plan = render(&opts).map_err(|e| e.to_string())?;
+    if queue {
+        let tasks = query_queue().map_err(|e| e.to_string())?;
+        for (shard, t) in plan.queued_shards(&tasks) {
+            println!("{shard} {} {} {}", t.state, t.reason, t.array_job_id);
+        }
+        return Ok(());
+    }
     if let Some(shards) = resubmit {
         for cmd in plan
             .resubmit_commands(shards.ids())

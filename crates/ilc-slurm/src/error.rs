@@ -126,6 +126,24 @@ pub enum SlurmError {
         /// What is wrong with it.
         reason: String,
     },
+    /// `squeue` could not run or failed.
+    #[error("squeue failed ({status}): {stderr}")]
+    Squeue {
+        /// Exit status text.
+        status: String,
+        /// What squeue printed on stderr.
+        stderr: String,
+    },
+    /// A line of squeue output that is not in the expected format.
+    #[error("squeue output line {line} '{text}': {reason}")]
+    BadSqueueLine {
+        /// 1-based line number.
+        line: usize,
+        /// The line.
+        text: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// Writing a script (or creating its folder) failed.
     #[error("{}: {source}", path.display())]
     Io {

@@ -46,6 +46,7 @@ mod array;
 mod config;
 mod coverage;
 mod error;
+mod queue;
 mod script;
 mod time;
 
@@ -55,6 +56,7 @@ pub use array::{
 pub use config::{parse_max_array_size, query_max_array_size};
 pub use coverage::{Coverage, Duplicate, ShardProgress, ShardState, Unexpected};
 pub use error::SlurmError;
+pub use queue::{parse_squeue, query_queue, QueuedTask, SQUEUE_ARGS};
 pub use script::{
     render, sh_quote, ArrayScript, MaxArraySizeSource, SbatchOptions, SbatchPlan,
     DEFAULT_SIGNAL_LEAD_SECS, OPTIONS_FILE, SLURM_DIR_NAME,
