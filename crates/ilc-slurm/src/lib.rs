@@ -8,6 +8,26 @@
 //! the `--signal=B:USR1@120` warning before the time limit reaches it directly and it can commit and
 //! exit; a rerun of the same shard resumes from the committed job keys.
 //!
+//! # Running a study on a Slurm cluster
+//!
+//! 1. Put the study file, the `ilc-sweep` binary and the results folder on a filesystem every node
+//!    mounts (home, `/shared`, `$SCRATCH`); all three paths go into the scripts as absolute paths.
+//! 2. `ilc-sweep slurm STUDY --shards N --cpus-per-task C --time 04:00:00 [--partition P] [--throttle K]
+//!    --out DIR` writes `DIR/_slurm/`: one `*.sbatch` script per array (several when N exceeds the
+//!    cluster's MaxArraySize, read from `scontrol show config`), `submit.sh` that submits them all,
+//!    `options.json` (what `collect` rebuilds the plan from) and `logs/` for the `%A_%a.out` task logs.
+//! 3. `bash DIR/_slurm/submit.sh` (or `sbatch DIR/_slurm/NAME.sbatch` when there is one array).
+//! 4. While it runs: `ilc-sweep status DIR`, `squeue --me`, `tail DIR/_slurm/logs/*.out`. A task nearing its
+//!    time limit gets USR1 120 s before it, commits what it has finished and exits.
+//! 5. `ilc-sweep collect DIR` checks that every planned job is committed exactly once and writes
+//!    `DIR/_SUCCESS`; otherwise it prints one `sbatch --array=LIST SCRIPT` line per array with shards
+//!    to rerun (timed out, failed, never started). Run them, then `collect` again; a rerun resumes from
+//!    the jobs already committed, also under another `--shards`.
+//! 6. Read the combined results straight from the folder: `pandas.read_parquet("DIR/jobs")`,
+//!    `polars.scan_parquet("DIR/jobs/*.parquet")`, DuckDB `SELECT * FROM 'DIR/jobs/*.parquet'`.
+//!
+//! # Example
+//!
 //! ```
 //! use ilc_slurm::{render, ArrayList, Coverage, MaxArraySizeSource, SbatchOptions, TimeLimit};
 //!
