@@ -1,5 +1,73 @@
 //! `ilc-sweep`: the command-line front end of the ILC parameter-sweep engine.
+//!
+//! Each subcommand lives in its own module under `cmd/` and is a short function wiring the
+//! library crates together; exit codes are documented in [`exit`].
 
-fn main() {
-    println!("ilc-sweep {}", env!("CARGO_PKG_VERSION"));
+mod cmd;
+mod exit;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use crate::exit::{classify, Exit};
+
+/// Large parameter studies of iterative learning control.
+#[derive(Debug, Parser)]
+#[command(name = "ilc-sweep", version, about, long_about = None)]
+#[command(
+    after_help = "Exit codes: 0 ok, 2 bad study or usage, 3 interrupted (finished jobs committed), \
+4 some jobs could not run, 74 output I/O error, 70 internal error."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Validate study files; print every problem as file:line:col: field: message.
+    Check(cmd::check::Args),
+    /// Show what a study expands to: jobs, trials, operators, memory and run-time estimates.
+    Plan(cmd::plan::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            // --help and --version are not errors
+            let code = if e.use_stderr() {
+                Exit::BadInput
+            } else {
+                Exit::Ok
+            };
+            let _ = e.print();
+            return code.into();
+        }
+    };
+    let result = match cli.command {
+        Command::Check(a) => cmd::check::run(a),
+        Command::Plan(a) => cmd::plan::run(a),
+    };
+    match result {
+        Ok(code) => code.into(),
+        Err(err) => {
+            eprintln!("{}", render(&err));
+            classify(&err).into()
+        }
+    }
+}
+
+/// The error and its causes, one per line (a study's diagnostics are already one per line).
+fn render(err: &anyhow::Error) -> String {
+    let mut out = err.to_string();
+    for cause in err.chain().skip(1) {
+        let c = cause.to_string();
+        if !out.contains(&c) {
+            out.push_str("\n  caused by: ");
+            out.push_str(&c);
+        }
+    }
+    out
 }

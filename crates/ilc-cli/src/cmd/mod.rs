@@ -1,0 +1,4 @@
+//! One module per subcommand; each exposes `Args` (clap) and `run(Args) -> anyhow::Result<Exit>`.
+
+pub mod check;
+pub mod plan;

@@ -1,0 +1,136 @@
+//! `ilc-sweep plan STUDY [--json] [--shard i/n|auto]`: what a study expands to.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use ilc_study::{EstimateBasis, PlanSummary, ShardSpec, Study};
+
+use crate::exit::{Exit, UsageError};
+
+/// Arguments of `plan`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The study file (TOML).
+    #[arg(value_name = "STUDY")]
+    study: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+    /// Summarise one shard: `i/n` (jobs whose key is i mod n) or `auto` (from
+    /// SLURM_ARRAY_TASK_ID and SLURM_ARRAY_TASK_COUNT or MIN/MAX). Walks every job key.
+    #[arg(long, value_name = "i/n|auto")]
+    shard: Option<ShardSpec>,
+    /// Worker threads assumed by the estimates (default: available cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Sustained GFLOP/s of one thread assumed by the run-time estimate.
+    #[arg(long, default_value_t = 1.0)]
+    gflops: f64,
+}
+
+/// Prints the plan summary.
+pub fn run(args: Args) -> anyhow::Result<Exit> {
+    if !(args.gflops.is_finite() && args.gflops > 0.0) {
+        return Err(UsageError(format!(
+            "--gflops must be a positive number, got {}",
+            args.gflops
+        ))
+        .into());
+    }
+    if args.threads == Some(0) {
+        return Err(UsageError("--threads must be at least 1".into()).into());
+    }
+    let study = Study::from_file(&args.study)?;
+    let shard = args.shard.map(ShardSpec::resolve_from_env).transpose()?;
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let summary = study.summary(
+        shard,
+        EstimateBasis {
+            threads,
+            gflops_per_thread: args.gflops,
+        },
+    )?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&summary).context("serialising the plan")?
+        );
+    } else {
+        print!("{}", text(&summary));
+    }
+    Ok(Exit::Ok)
+}
+
+fn bytes(b: u64) -> String {
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB"];
+    let mut v = b as f64;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < units.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{b} B")
+    } else {
+        format!("{v:.1} {}", units[u])
+    }
+}
+
+fn duration(s: f64) -> String {
+    if s < 1.0 {
+        format!("{:.0} ms", s * 1e3)
+    } else if s < 120.0 {
+        format!("{s:.1} s")
+    } else if s < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else if s < 172_800.0 {
+        format!("{:.1} h", s / 3600.0)
+    } else {
+        format!("{:.1} days", s / 86400.0)
+    }
+}
+
+fn text(s: &PlanSummary) -> String {
+    let mut o = String::new();
+    let shard = s
+        .shard
+        .as_ref()
+        .map_or(String::new(), |sh| format!(" (shard {sh})"));
+    o.push_str(&format!("study {}{shard}\n", s.study));
+    o.push_str(&format!(
+        "  jobs            {}  = {} plant case(s) x {} reference(s) x {} gain point(s) x {} replicate(s){}\n",
+        s.jobs,
+        s.plant_cases,
+        s.references,
+        s.gain_points,
+        s.replicates,
+        if s.shard.is_some() { ", this shard only" } else { "" }
+    ));
+    o.push_str(&format!(
+        "  trials at most  {}  ({} per job)\n",
+        s.max_trials, s.max_trials_per_job
+    ));
+    o.push_str(&format!(
+        "  operators       {}{}  distinct lifted operators (plant case x K2)\n",
+        if s.operators_exact { "" } else { "<= " },
+        s.operators
+    ));
+    o.push_str(&format!(
+        "  memory          {}  ({} thread(s) x ({} largest operator + {} job workspace); all operators together {})\n",
+        bytes(s.memory_estimate_bytes),
+        s.basis.threads,
+        bytes(s.largest_operator_bytes),
+        bytes(s.job_workspace_bytes),
+        bytes(s.all_operators_bytes)
+    ));
+    o.push_str(&format!(
+        "  run time        <= {}  ({:.3e} flops at {} GFLOP/s x {} thread(s), dense lifted kernel, every job running all trials)\n",
+        duration(s.runtime_estimate_seconds),
+        s.flops_estimate,
+        s.basis.gflops_per_thread,
+        s.basis.threads
+    ));
+    o
+}

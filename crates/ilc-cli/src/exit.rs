@@ -1,0 +1,66 @@
+//! Exit codes of `ilc-sweep`, defined in one place. Every subcommand returns an [`Exit`] on
+//! success paths and an error otherwise; [`classify`] maps errors to codes by their type.
+//!
+//! | code | meaning |
+//! |---|---|
+//! | 0  | success (for `check`: every study is valid) |
+//! | 2  | bad input: invalid study file, unreadable study, bad command line or `--shard` value |
+//! | 3  | interrupted (Ctrl-C / SIGTERM): the run stopped after committing the jobs already finished; rerunning resumes |
+//! | 4  | the run finished, but some jobs could not be run (their rows say why); diverging or ill-posed jobs are results, not failures, and exit 0 |
+//! | 74 | I/O error on the output (disk full, permission, output folder locked by another run) |
+//! | 70 | internal error (a bug: please report it) |
+
+use std::process::ExitCode;
+
+use ilc_study::{ShardError, StudyError};
+
+/// A documented exit status.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Exit {
+    /// 0: success.
+    Ok = 0,
+    /// 2: bad study file or command line.
+    BadInput = 2,
+    /// 3: interrupted; what was finished is committed. Reserved for `run`.
+    #[allow(dead_code)]
+    Interrupted = 3,
+    /// 4: some jobs could not be run. Reserved for `run`.
+    #[allow(dead_code)]
+    JobFailures = 4,
+    /// 70: internal error.
+    Internal = 70,
+    /// 74: I/O error on the output.
+    Io = 74,
+}
+
+impl From<Exit> for ExitCode {
+    fn from(e: Exit) -> Self {
+        ExitCode::from(e as u8)
+    }
+}
+
+/// A command-line usage problem found after clap parsing (e.g. conflicting options).
+#[derive(Debug)]
+pub struct UsageError(pub String);
+
+impl std::fmt::Display for UsageError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for UsageError {}
+
+/// Maps an error to its exit code by the types in its chain.
+pub fn classify(err: &anyhow::Error) -> Exit {
+    for cause in err.chain() {
+        if cause.is::<StudyError>() || cause.is::<ShardError>() || cause.is::<UsageError>() {
+            return Exit::BadInput;
+        }
+        if cause.is::<std::io::Error>() {
+            return Exit::Io;
+        }
+    }
+    Exit::Internal
+}

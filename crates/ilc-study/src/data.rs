@@ -1,0 +1,206 @@
+//! Loading reference samples from CSV and .npy files (one column per plant output).
+
+use std::path::Path;
+
+/// Samples read from a file.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Loaded {
+    /// A time column (`t` or `time` in a CSV header), if present.
+    pub time: Option<Vec<f64>>,
+    /// `columns[j][i]`: output j at sample i.
+    pub columns: Vec<Vec<f64>>,
+}
+
+/// Reads a CSV file: comma-separated numbers, one row per sample; an optional first line of
+/// column names (a column named `t` or `time` is the time column, checked against the grid
+/// and not an output); blank lines and lines starting with `#` are skipped.
+pub(crate) fn load_csv(path: &Path) -> Result<Loaded, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let mut header: Option<Vec<String>> = None;
+    let mut rows: Vec<Vec<f64>> = Vec::new();
+    for (lineno, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let parsed: Result<Vec<f64>, _> = cells.iter().map(|c| c.parse::<f64>()).collect();
+        match parsed {
+            Ok(v) => {
+                if let Some(first) = rows.first() {
+                    if v.len() != first.len() {
+                        return Err(format!(
+                            "{} line {}: {} columns, earlier rows have {}",
+                            path.display(),
+                            lineno + 1,
+                            v.len(),
+                            first.len()
+                        ));
+                    }
+                }
+                if let Some((j, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+                    return Err(format!(
+                        "{} line {} column {}: {x} is not a finite number",
+                        path.display(),
+                        lineno + 1,
+                        j + 1
+                    ));
+                }
+                rows.push(v);
+            }
+            Err(_) if rows.is_empty() && header.is_none() => {
+                header = Some(
+                    cells
+                        .iter()
+                        .map(|c| c.trim_matches('"').to_lowercase())
+                        .collect(),
+                );
+            }
+            Err(_) => {
+                let bad = cells
+                    .iter()
+                    .position(|c| c.parse::<f64>().is_err())
+                    .unwrap_or(0);
+                return Err(format!(
+                    "{} line {} column {}: `{}` is not a number",
+                    path.display(),
+                    lineno + 1,
+                    bad + 1,
+                    cells[bad]
+                ));
+            }
+        }
+    }
+    if rows.is_empty() {
+        return Err(format!("{} has no data rows", path.display()));
+    }
+    let ncols = rows[0].len();
+    if let Some(h) = &header {
+        if h.len() != ncols {
+            return Err(format!(
+                "{}: the header names {} columns but the rows have {}",
+                path.display(),
+                h.len(),
+                ncols
+            ));
+        }
+    }
+    let time_col = header
+        .as_ref()
+        .and_then(|h| h.iter().position(|c| c == "t" || c == "time"));
+    let mut time = None;
+    let mut columns = Vec::new();
+    for j in 0..ncols {
+        let col: Vec<f64> = rows.iter().map(|r| r[j]).collect();
+        if Some(j) == time_col {
+            time = Some(col);
+        } else {
+            columns.push(col);
+        }
+    }
+    if columns.is_empty() {
+        return Err(format!(
+            "{} has a time column but no output column",
+            path.display()
+        ));
+    }
+    Ok(Loaded { time, columns })
+}
+
+/// Reads a .npy file of f64 (or f32) values: shape (N,) for one output or (N, m) for m.
+pub(crate) fn load_npy(path: &Path) -> Result<Loaded, String> {
+    use ndarray::{Array1, Array2};
+    use ndarray_npy::ReadNpyExt;
+    let open =
+        || std::fs::File::open(path).map_err(|e| format!("cannot read {}: {e}", path.display()));
+    let columns: Vec<Vec<f64>> = if let Ok(a) = Array2::<f64>::read_npy(open()?) {
+        a.columns().into_iter().map(|c| c.to_vec()).collect()
+    } else if let Ok(a) = Array1::<f64>::read_npy(open()?) {
+        vec![a.to_vec()]
+    } else if let Ok(a) = Array2::<f32>::read_npy(open()?) {
+        a.columns()
+            .into_iter()
+            .map(|c| c.iter().map(|v| f64::from(*v)).collect())
+            .collect()
+    } else {
+        match Array1::<f32>::read_npy(open()?) {
+            Ok(a) => vec![a.iter().map(|v| f64::from(*v)).collect()],
+            Err(e) => {
+                return Err(format!(
+                    "{} is not a 1-D or 2-D .npy array of float64/float32 ({e})",
+                    path.display()
+                ))
+            }
+        }
+    };
+    if columns.is_empty() || columns[0].is_empty() {
+        return Err(format!("{} holds no samples", path.display()));
+    }
+    for (j, c) in columns.iter().enumerate() {
+        if let Some((i, v)) = c.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(format!(
+                "{}: sample {i} of column {j} is {v}, not a finite number",
+                path.display()
+            ));
+        }
+    }
+    Ok(Loaded {
+        time: None,
+        columns,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    #[test]
+    fn csv_with_header_and_time_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("yd.csv");
+        let mut f = std::fs::File::create(&p).unwrap();
+        writeln!(f, "# generated").unwrap();
+        writeln!(f, "t, y0, y1").unwrap();
+        writeln!(f, "0, 1, 2").unwrap();
+        writeln!(f, "0.5, 3, 4").unwrap();
+        drop(f);
+        let l = load_csv(&p).unwrap();
+        assert_eq!(l.time, Some(vec![0.0, 0.5]));
+        assert_eq!(l.columns, vec![vec![1.0, 3.0], vec![2.0, 4.0]]);
+    }
+
+    #[test]
+    fn csv_errors_name_line_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bad.csv");
+        std::fs::write(&p, "1,2\n3,x\n").unwrap();
+        let e = load_csv(&p).unwrap_err();
+        assert!(e.contains("line 2 column 2"), "{e}");
+        std::fs::write(&p, "1,2\n3\n").unwrap();
+        assert!(load_csv(&p).unwrap_err().contains("1 columns"));
+        assert!(load_csv(&dir.path().join("missing.csv"))
+            .unwrap_err()
+            .contains("cannot read"));
+    }
+
+    #[test]
+    fn npy_one_and_two_dimensional() {
+        use ndarray::{array, Array1};
+        use ndarray_npy::WriteNpyExt;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.npy");
+        array![[1.0f64, 2.0], [3.0, 4.0], [5.0, 6.0]]
+            .write_npy(std::fs::File::create(&p).unwrap())
+            .unwrap();
+        let l = load_npy(&p).unwrap();
+        assert_eq!(l.columns, vec![vec![1.0, 3.0, 5.0], vec![2.0, 4.0, 6.0]]);
+        Array1::from(vec![1.0f32, 2.0])
+            .write_npy(std::fs::File::create(&p).unwrap())
+            .unwrap();
+        assert_eq!(load_npy(&p).unwrap().columns, vec![vec![1.0, 2.0]]);
+        std::fs::write(&p, b"not numpy").unwrap();
+        assert!(load_npy(&p).is_err());
+    }
+}
