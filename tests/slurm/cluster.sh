@@ -41,7 +41,10 @@
 # - Without systemd the exited daemons linger as zombies until PID 1 reaps them: `kill -0` still succeeds on
 #   a zombie, so "stopped" means gone from /proc or state Z in /proc/PID/stat.
 # - Jobs keep running when slurmd stops, so stop cancels this cluster's jobs first and waits for the queue to
-#   empty before stopping slurmd, slurmctld and munged, in that order.
+#   empty before stopping slurmd, slurmctld and munged, in that order. If the controller died first, stop
+#   SIGKILLs what is left: slurmstepd processes holding this cluster's slurmd.log open (slurmstepd overwrites
+#   its environment with its title, so only open files identify it) and job processes whose environment has
+#   this cluster's SLURM_CONF and a SLURM_JOB_ID.
 # - Accounting is off, so sacct has nothing: a finished task's state and exit code come from
 #   `scontrol show job -o ID`, which keeps them for MinJobAge (300 s here; Slurm's default is 300 too).
 # - MaxArraySize is configurable (ILC_SLURM_MAX_ARRAY_SIZE): with 4, `sbatch --array=0-4` is refused
@@ -214,6 +217,41 @@ PartitionName=debug Nodes=localhost Default=YES MaxTime=INFINITE State=UP OverSu
 EOF
 }
 
+# Processes of this cluster that outlived their daemons (only after a failure, e.g. a controller that died with
+# jobs running, so scancel could not end them). Ours, verifiably: a slurmstepd (which overwrites its environment
+# with its process title) holding this cluster's $STATE/log/slurmd.log open, and job processes whose environment
+# has SLURM_CONF=$CONF together with a SLURM_JOB_ID.
+reap_leftovers() {
+  local p e fd pids=() me=$$ i stepd log="$STATE/log/slurmd.log"
+  stepd=$(readlink -f /usr/sbin/slurmstepd)
+  for p in /proc/[0-9]*; do
+    p=${p#/proc/}
+    e=/proc/$p/environ
+    [ "$p" = "$me" ] && continue
+    local mine=0
+    if [ "$(readlink -f "/proc/$p/exe" 2>/dev/null)" = "$stepd" ]; then
+      for fd in /proc/"$p"/fd/*; do
+        [ "$(readlink "$fd" 2>/dev/null)" = "$log" ] && mine=1 && break
+      done
+    elif grep -qzx "SLURM_CONF=$CONF" "$e" 2>/dev/null && grep -qz '^SLURM_JOB_ID=' "$e" 2>/dev/null; then
+      mine=1
+    fi
+    if [ "$mine" = 1 ] && [ "$(proc_fields "$p" | cut -d' ' -f1)" != Z ]; then pids+=("$p"); fi
+  done
+  [ "${#pids[@]}" = 0 ] && return 0
+  log "leftover processes of this cluster: ${pids[*]} ($(for p in "${pids[@]}"; do printf '%s; ' "$(tr '\0\n' '  ' <"/proc/$p/cmdline" 2>/dev/null | head -c 40)"; done)): SIGKILL"
+  kill -KILL "${pids[@]}" 2>/dev/null || true
+  for ((i = 0; i < 50; i++)); do
+    local alive=0
+    for p in "${pids[@]}"; do
+      [ -e "/proc/$p/stat" ] && [ "$(proc_fields "$p" | cut -d' ' -f1)" != Z ] && alive=1
+    done
+    [ "$alive" = 0 ] && return 0
+    sleep 0.1
+  done
+  log "warning: leftover processes still alive: ${pids[*]}"
+}
+
 start_munge() {
   head -c 1024 /dev/urandom >"$STATE/munge/munge.key"
   chmod 0600 "$STATE/munge/munge.key"
@@ -288,6 +326,7 @@ cmd_stop() {
   stop_daemon slurmd
   stop_daemon slurmctld
   stop_daemon munged
+  reap_leftovers
 }
 
 cmd_env() {
