@@ -54,7 +54,7 @@
 #   so it may come up to a minute early). A USR1 that arrives before the program has installed its handler
 #   kills it (the task ends FAILED with exit 0:10), so a signal handler must be the first thing a task installs.
 # Timings on this 2-core VM: install 10 s with fresh package lists (20 s when `apt-get update` has to fetch
-# them all), start 0.2-1.4 s (mostly waiting for the node to register as idle), stop under 1 s; a 4-task
+# them all), start 0.2-1.9 s (mostly waiting for the node to register as idle), stop about 0.8 s; a 4-task
 # array of trivial tasks finishes in about 3 s.
 set -euo pipefail
 
