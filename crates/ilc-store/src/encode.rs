@@ -1,0 +1,180 @@
+//! Rows → Arrow record batches, column by column in schema order. Each table's encoder is the only place
+//! that maps record fields onto its columns.
+
+use std::sync::Arc;
+
+use arrow_array::builder::StringBuilder;
+use arrow_array::types::Int32Type;
+use arrow_array::{
+    ArrayRef, BooleanArray, DictionaryArray, Float64Array, Int64Array, RecordBatch, StringArray,
+    UInt64Array,
+};
+use arrow_schema::SchemaRef;
+
+use crate::error::{Result, StoreError};
+use crate::key::job_key_hex;
+use crate::record::{CurveRows, JobRow, SignalRows};
+use crate::schema::{SignalLayout, Table};
+
+fn batch(table: Table, schema: &SchemaRef, columns: Vec<ArrayRef>) -> Result<RecordBatch> {
+    RecordBatch::try_new(schema.clone(), columns).map_err(|source| StoreError::Arrow {
+        context: format!("building a {table} batch"),
+        source,
+    })
+}
+
+fn dict<'a>(values: impl Iterator<Item = &'a str>) -> ArrayRef {
+    Arc::new(values.collect::<DictionaryArray<Int32Type>>())
+}
+
+fn opt_dict<'a>(values: impl Iterator<Item = Option<&'a str>>) -> ArrayRef {
+    Arc::new(values.collect::<DictionaryArray<Int32Type>>())
+}
+
+fn f64s(values: impl Iterator<Item = Option<f64>>) -> ArrayRef {
+    Arc::new(values.collect::<Float64Array>())
+}
+
+fn i64s(values: impl Iterator<Item = i64>) -> ArrayRef {
+    Arc::new(Int64Array::from_iter_values(values))
+}
+
+fn opt_i64s(values: impl Iterator<Item = Option<i64>>) -> ArrayRef {
+    Arc::new(values.collect::<Int64Array>())
+}
+
+/// Encode `jobs` rows (in the given order) against the study's `jobs` schema.
+pub(crate) fn encode_jobs(
+    schema: &SchemaRef,
+    n_norms: usize,
+    rows: &[JobRow],
+) -> Result<RecordBatch> {
+    let f = |get: fn(&JobRow) -> Option<f64>| f64s(rows.iter().map(get));
+    let mut cols: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| job_key_hex(r.job_key)),
+        )),
+        dict(rows.iter().map(|r| r.study.as_str())),
+        dict(rows.iter().map(|r| r.plant.as_str())),
+        dict(rows.iter().map(|r| r.reference.as_str())),
+        dict(rows.iter().map(|r| r.law.as_str())),
+        f(|r| r.lp1),
+        f(|r| r.ld1),
+        f(|r| r.lp2),
+        f(|r| r.ld2),
+        f(|r| r.lp),
+        f(|r| r.ld),
+        f(|r| Some(r.dt)),
+        i64s(rows.iter().map(|r| i64::from(r.n_samples))),
+        i64s(rows.iter().map(|r| i64::from(r.lead))),
+        i64s(rows.iter().map(|r| i64::from(r.replicate))),
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.seed))),
+        f(|r| r.rho_minus),
+        f(|r| r.rho_1),
+        f(|r| r.rho_2),
+        f(|r| r.rho_bar),
+        f(|r| r.rho_bar_paper),
+        f(|r| r.rho_p_type),
+        f(|r| r.spectral_radius),
+        Arc::new(
+            rows.iter()
+                .map(|r| r.theorem_holds)
+                .collect::<BooleanArray>(),
+        ),
+        i64s(rows.iter().map(|r| i64::from(r.trials_run))),
+        Arc::new(BooleanArray::from_iter(
+            rows.iter().map(|r| Some(r.converged)),
+        )),
+        opt_i64s(rows.iter().map(|r| r.trials_to_tol.map(i64::from))),
+        Arc::new(BooleanArray::from_iter(
+            rows.iter().map(|r| Some(r.diverged)),
+        )),
+        dict(rows.iter().map(|r| r.termination.as_str())),
+    ];
+    cols.extend((0..n_norms).map(|j| f64s(rows.iter().map(|r| r.final_err[j]))));
+    cols.extend((0..n_norms).map(|j| f64s(rows.iter().map(|r| r.best_err[j]))));
+    cols.extend([
+        f(|r| r.max_ratio),
+        opt_i64s(rows.iter().map(|r| r.violations.map(i64::from))),
+        opt_i64s(rows.iter().map(|r| r.violations_paper.map(i64::from))),
+        opt_dict(rows.iter().map(|r| r.kernel.as_deref())),
+        i64s(
+            rows.iter()
+                .map(|r| i64::try_from(r.wall_us).unwrap_or(i64::MAX)),
+        ),
+        Arc::new(
+            rows.iter()
+                .map(|r| r.error.as_deref())
+                .collect::<StringArray>(),
+        ),
+    ]);
+    batch(Table::Jobs, schema, cols)
+}
+
+/// Encode curves (each job's trials in order) against the study's `curves` schema.
+pub(crate) fn encode_curves(
+    schema: &SchemaRef,
+    n_norms: usize,
+    rows: &[CurveRows],
+) -> Result<RecordBatch> {
+    let total: usize = rows.iter().map(|c| c.trials as usize).sum();
+    let mut keys = StringBuilder::with_capacity(total, total * 32);
+    let mut trials = Vec::with_capacity(total);
+    for c in rows {
+        let hex = job_key_hex(c.job_key);
+        for k in 1..=c.trials {
+            keys.append_value(&hex);
+            trials.push(i64::from(k));
+        }
+    }
+    let mut cols: Vec<ArrayRef> = vec![Arc::new(keys.finish()), Arc::new(Int64Array::from(trials))];
+    for j in 0..n_norms {
+        let values = rows
+            .iter()
+            .flat_map(|c| c.errors.iter().skip(j).step_by(n_norms).copied());
+        cols.push(Arc::new(Float64Array::from_iter_values(values)));
+    }
+    batch(Table::Curves, schema, cols)
+}
+
+/// Encode recorded signals (sample-major channels) against the study's `signals` schema.
+pub(crate) fn encode_signals(
+    schema: &SchemaRef,
+    layout: SignalLayout,
+    rows: &[SignalRows],
+) -> Result<RecordBatch> {
+    let total: usize = rows.iter().map(|s| s.t.len()).sum();
+    let mut keys = StringBuilder::with_capacity(total, total * 32);
+    let mut trials = Vec::with_capacity(total);
+    for s in rows {
+        let hex = job_key_hex(s.job_key);
+        for _ in 0..s.t.len() {
+            keys.append_value(&hex);
+        }
+        trials.extend(std::iter::repeat_n(i64::from(s.trial), s.t.len()));
+    }
+    let mut cols: Vec<ArrayRef> = vec![
+        Arc::new(keys.finish()),
+        Arc::new(Int64Array::from(trials)),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().flat_map(|s| s.t.iter().copied()),
+        )),
+    ];
+    let channel = |get: fn(&SignalRows) -> &Vec<f64>, channels: usize, c: usize| -> ArrayRef {
+        Arc::new(Float64Array::from_iter_values(rows.iter().flat_map(
+            move |s| get(s).iter().skip(c).step_by(channels).copied(),
+        )))
+    };
+    for (get, channels) in [
+        (
+            (|s: &SignalRows| &s.yd) as fn(&SignalRows) -> &Vec<f64>,
+            layout.outputs,
+        ),
+        (|s: &SignalRows| &s.y, layout.outputs),
+        (|s: &SignalRows| &s.u, layout.inputs),
+        (|s: &SignalRows| &s.e, layout.outputs),
+    ] {
+        cols.extend((0..channels).map(|c| channel(get, channels, c)));
+    }
+    batch(Table::Signals, schema, cols)
+}

@@ -1,0 +1,216 @@
+//! Recognising a results folder, and bringing one back to exactly its committed state after a crash:
+//! roll committed-but-unrenamed parts forward, delete everything the manifest does not list, and check the
+//! committed files are intact.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use crate::error::{io_err, Result, StoreError};
+use crate::key::JobKey;
+use crate::layout::{
+    fsync_dir, manifest_path, remove_file, rename, table_dir, tmp_name, LOCK_FILE, MANIFEST_DIR,
+    MANIFEST_FILE,
+};
+use crate::manifest::Manifest;
+use crate::part::read_job_keys;
+use crate::schema::{Table, TableSchemas};
+
+/// What a folder is, before anything is written to it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum FolderKind {
+    /// It does not exist.
+    Missing,
+    /// It exists and holds nothing but (possibly) bookkeeping an interrupted first open could leave.
+    Empty,
+    /// It has our manifest.
+    Results,
+    /// It holds something else: never written to or deleted from.
+    Foreign(String),
+}
+
+fn is_lock_leftover(name: &str) -> bool {
+    name.starts_with(".lock-") && name.ends_with(".tmp")
+}
+
+/// Classify `dir` (read-only).
+pub(crate) fn classify(dir: &Path) -> Result<FolderKind> {
+    if manifest_path(dir).exists() {
+        return Ok(FolderKind::Results);
+    }
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(FolderKind::Missing),
+        Err(e) => return Err(io_err("list", dir)(e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(io_err("list", dir))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let is_dir = entry
+            .file_type()
+            .map_err(io_err("stat", entry.path()))?
+            .is_dir();
+        let ours = match name.as_str() {
+            LOCK_FILE => !is_dir,
+            n if is_lock_leftover(n) => !is_dir,
+            MANIFEST_DIR => is_dir && only_tmp_files(&entry.path())?,
+            "jobs" | "curves" | "signals" => is_dir && only_tmp_files(&entry.path())?,
+            _ => false,
+        };
+        if !ours {
+            return Ok(FolderKind::Foreign(name));
+        }
+    }
+    Ok(FolderKind::Empty)
+}
+
+/// True if `dir` holds only `.…tmp` files (what an interrupted first commit can leave).
+fn only_tmp_files(dir: &Path) -> Result<bool> {
+    for entry in std::fs::read_dir(dir).map_err(io_err("list", dir))? {
+        let entry = entry.map_err(io_err("list", dir))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with('.') && name.ends_with(".tmp")) {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
+/// What recovery did.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Recovery {
+    /// Uncommitted leftovers deleted (temporary files, parts not in the manifest, stray files).
+    pub removed: Vec<PathBuf>,
+    /// Committed parts found under their temporary name (crash between commit and rename) and renamed.
+    pub rolled_forward: Vec<PathBuf>,
+    /// Things left alone but worth saying (sub-folders inside table folders).
+    pub warnings: Vec<String>,
+}
+
+/// Bring `dir` to exactly the state `manifest` describes. Must be called with the folder lock held.
+/// Table folders belong to the store: any file in them that the manifest does not list is deleted.
+pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
+    let mut rec = Recovery::default();
+    for table in Table::ALL {
+        let tdir = table_dir(dir, table);
+        std::fs::create_dir_all(&tdir).map_err(io_err("create", &tdir))?;
+        let listed: HashSet<&str> = manifest
+            .parts(table)
+            .iter()
+            .map(|p| p.file.as_str())
+            .collect();
+        let mut changed = false;
+        // Roll forward first: a listed part present only under its temporary name was committed.
+        for part in manifest.parts(table) {
+            let path = tdir.join(&part.file);
+            let tmp = tdir.join(tmp_name(&part.file));
+            if !path.exists() && tmp.exists() {
+                rename(&tmp, &path)?;
+                rec.rolled_forward.push(path);
+                changed = true;
+            }
+        }
+        for entry in std::fs::read_dir(&tdir).map_err(io_err("list", &tdir))? {
+            let entry = entry.map_err(io_err("list", &tdir))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if listed.contains(name.as_str()) {
+                continue;
+            }
+            if entry
+                .file_type()
+                .map_err(io_err("stat", entry.path()))?
+                .is_dir()
+            {
+                rec.warnings.push(format!(
+                    "left sub-folder {} alone; readers of {} may pick it up",
+                    entry.path().display(),
+                    tdir.display()
+                ));
+                continue;
+            }
+            remove_file(&entry.path())?;
+            rec.removed.push(entry.path());
+            changed = true;
+        }
+        if changed {
+            fsync_dir(&tdir)?;
+        }
+        for part in manifest.parts(table) {
+            let path = tdir.join(&part.file);
+            let damaged = |reason: String| StoreError::CommittedPartDamaged {
+                path: path.clone(),
+                reason,
+            };
+            match std::fs::metadata(&path) {
+                Ok(m) if m.len() == part.bytes => {}
+                Ok(m) => {
+                    return Err(damaged(format!(
+                        "{} bytes long, the manifest recorded {}",
+                        m.len(),
+                        part.bytes
+                    )))
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                    return Err(damaged("missing".to_string()))
+                }
+                Err(e) => return Err(io_err("stat", &path)(e)),
+            }
+        }
+    }
+    let mdir = dir.join(MANIFEST_DIR);
+    if mdir.exists() {
+        for entry in std::fs::read_dir(&mdir).map_err(io_err("list", &mdir))? {
+            let entry = entry.map_err(io_err("list", &mdir))?;
+            if entry.file_name() != MANIFEST_FILE
+                && entry
+                    .file_type()
+                    .map_err(io_err("stat", entry.path()))?
+                    .is_file()
+            {
+                remove_file(&entry.path())?;
+                rec.removed.push(entry.path());
+            }
+        }
+    }
+    for entry in std::fs::read_dir(dir).map_err(io_err("list", dir))? {
+        let entry = entry.map_err(io_err("list", dir))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        // Only the leftovers of lock attempts by processes that are gone would linger; a concurrent
+        // acquirer's temporary is removed by it within microseconds, so removing one here is harmless.
+        if name.starts_with(".lock-stale-") && name.ends_with(".tmp") {
+            remove_file(&entry.path())?;
+            rec.removed.push(entry.path());
+        }
+    }
+    Ok(rec)
+}
+
+/// Committed job keys: the `job_key` column of every committed `jobs` part (the jobs table is the one
+/// source of truth). Also returns how many keys occurred more than once (0 unless files were edited).
+pub(crate) fn load_keys(
+    dir: &Path,
+    manifest: &Manifest,
+    schemas: &TableSchemas,
+) -> Result<(HashSet<JobKey>, u64)> {
+    let mut keys = HashSet::with_capacity(manifest.committed_jobs as usize);
+    let mut duplicates = 0;
+    for part in manifest.parts(Table::Jobs) {
+        let path = table_dir(dir, Table::Jobs).join(&part.file);
+        let found = read_job_keys(&path, &schemas.jobs)?;
+        if found.len() as u64 != part.rows {
+            return Err(StoreError::CommittedPartDamaged {
+                path,
+                reason: format!(
+                    "holding {} rows, the manifest recorded {}",
+                    found.len(),
+                    part.rows
+                ),
+            });
+        }
+        for k in found {
+            if !keys.insert(k) {
+                duplicates += 1;
+            }
+        }
+    }
+    Ok((keys, duplicates))
+}

@@ -1,0 +1,68 @@
+//! Names and places inside a results folder, and the durable-rename helpers every commit uses.
+//!
+//! ```text
+//! DIR/
+//!   _lock                       exclusive lock of the writing process (pid, host, start time)
+//!   _manifest/manifest.json     the single commit point: study, layout, committed part files
+//!   jobs/part-000001.parquet    committed part files (only files listed in the manifest)
+//!   jobs/.part-000002.parquet.tmp   being written, or committed but not yet renamed (rolled forward)
+//!   curves/...  signals/...
+//! ```
+//! Every bookkeeping name starts with `_` or `.` and no bookkeeping name ends in `.parquet`, so
+//! `DIR/jobs/*.parquet` globs and pyarrow/Polars/DuckDB directory reads see exactly the committed parts.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use crate::error::{io_err, Result};
+use crate::schema::Table;
+
+/// The lock file, directly under the results folder.
+pub const LOCK_FILE: &str = "_lock";
+/// The manifest's folder, directly under the results folder.
+pub const MANIFEST_DIR: &str = "_manifest";
+/// The manifest file inside [`MANIFEST_DIR`].
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// Temporary manifest name (written, fsynced, renamed over [`MANIFEST_FILE`]).
+pub(crate) const MANIFEST_TMP: &str = ".manifest.json.tmp";
+
+/// Path of the manifest of results folder `dir`.
+pub fn manifest_path(dir: &Path) -> PathBuf {
+    dir.join(MANIFEST_DIR).join(MANIFEST_FILE)
+}
+
+/// Folder of `table` inside results folder `dir`.
+pub fn table_dir(dir: &Path, table: Table) -> PathBuf {
+    dir.join(table.name())
+}
+
+/// Committed name of part number `seq`.
+pub(crate) fn part_name(seq: u64) -> String {
+    format!("part-{seq:06}.parquet")
+}
+
+/// Temporary name of a part file while it is written (and between commit and rename).
+pub(crate) fn tmp_name(part: &str) -> String {
+    format!(".{part}.tmp")
+}
+
+/// Make the entries of directory `dir` (creations, renames, deletions) durable.
+pub(crate) fn fsync_dir(dir: &Path) -> Result<()> {
+    File::open(dir)
+        .and_then(|f| f.sync_all())
+        .map_err(io_err("fsync folder", dir))
+}
+
+/// Rename `from` to `to` (same folder).
+pub(crate) fn rename(from: &Path, to: &Path) -> Result<()> {
+    std::fs::rename(from, to).map_err(io_err("rename into place", from))
+}
+
+/// Remove a file, ignoring "not found".
+pub(crate) fn remove_file(path: &Path) -> Result<bool> {
+    match std::fs::remove_file(path) {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(io_err("remove", path)(e)),
+    }
+}

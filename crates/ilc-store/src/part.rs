@@ -1,0 +1,226 @@
+//! Parquet part files: writing one (zstd, dictionary-encoded strings, bounded row groups, study metadata in
+//! the footer) under its temporary name, and reading one back (schema checked, batches streamed).
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use arrow_array::RecordBatch;
+use arrow_schema::SchemaRef;
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::{ArrowWriter, ProjectionMask};
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::{KeyValue, SortingColumn};
+use parquet::file::properties::WriterProperties;
+
+use arrow_array::cast::AsArray;
+
+use crate::error::{io_err, pq_err, Result, StoreError};
+use crate::key::{parse_job_key_hex, JobKey};
+use crate::schema::{Table, SCHEMA_VERSION};
+
+/// Footer key-value metadata key: canonical study text.
+pub const META_STUDY_TEXT: &str = "ilc_sweep.study_text";
+/// Footer key-value metadata key: study hash.
+pub const META_STUDY_HASH: &str = "ilc_sweep.study_hash";
+/// Footer key-value metadata key: version of the tool that wrote the file.
+pub const META_TOOL_VERSION: &str = "ilc_sweep.tool_version";
+/// Footer key-value metadata key: results schema version.
+pub const META_SCHEMA_VERSION: &str = "ilc_sweep.schema_version";
+/// Footer key-value metadata key: table name (`jobs`, `curves`, `signals`).
+pub const META_TABLE: &str = "ilc_sweep.table";
+
+/// How part files are encoded.
+#[derive(Debug, Clone)]
+pub struct PartFormat {
+    /// Maximum rows per row group (the issue asks for 10^5–10^6; tests use small values).
+    pub row_group_rows: usize,
+    /// zstd level (1–22).
+    pub zstd_level: i32,
+}
+
+impl Default for PartFormat {
+    fn default() -> Self {
+        Self {
+            row_group_rows: 262_144,
+            zstd_level: 3,
+        }
+    }
+}
+
+/// What goes into every part file's footer besides the data.
+#[derive(Debug, Clone)]
+pub(crate) struct FileMeta {
+    pub study_text: String,
+    pub study_hash: String,
+    pub tool_version: String,
+}
+
+fn properties(format: &PartFormat, meta: &FileMeta, table: Table) -> Result<WriterProperties> {
+    let level = ZstdLevel::try_new(format.zstd_level)
+        .map_err(pq_err(format!("zstd level {}", format.zstd_level)))?;
+    let kv = vec![
+        KeyValue::new(META_STUDY_TEXT.to_string(), meta.study_text.clone()),
+        KeyValue::new(META_STUDY_HASH.to_string(), meta.study_hash.clone()),
+        KeyValue::new(META_TOOL_VERSION.to_string(), meta.tool_version.clone()),
+        KeyValue::new(META_SCHEMA_VERSION.to_string(), SCHEMA_VERSION.to_string()),
+        KeyValue::new(META_TABLE.to_string(), table.name().to_string()),
+    ];
+    // Rows are written sorted by job_key (then trial); say so, so query engines can use it.
+    let sorting = match table {
+        Table::Jobs => vec![SortingColumn {
+            column_idx: 0,
+            descending: false,
+            nulls_first: false,
+        }],
+        Table::Curves | Table::Signals => vec![
+            SortingColumn {
+                column_idx: 0,
+                descending: false,
+                nulls_first: false,
+            },
+            SortingColumn {
+                column_idx: 1,
+                descending: false,
+                nulls_first: false,
+            },
+        ],
+    };
+    Ok(WriterProperties::builder()
+        .set_compression(Compression::ZSTD(level))
+        .set_dictionary_enabled(true)
+        .set_max_row_group_row_count(Some(format.row_group_rows.max(1)))
+        .set_created_by(format!("ilc-sweep {}", meta.tool_version))
+        .set_key_value_metadata(Some(kv))
+        .set_sorting_columns(Some(sorting))
+        .build())
+}
+
+/// A part file being written under its temporary name.
+pub(crate) struct PartWriter {
+    path: PathBuf,
+    writer: ArrowWriter<File>,
+    rows: u64,
+}
+
+impl PartWriter {
+    /// Create (truncate) the temporary file `path`.
+    pub(crate) fn create(
+        path: PathBuf,
+        schema: &SchemaRef,
+        format: &PartFormat,
+        meta: &FileMeta,
+        table: Table,
+    ) -> Result<Self> {
+        let file = File::create(&path).map_err(io_err("create", &path))?;
+        let writer =
+            ArrowWriter::try_new(file, schema.clone(), Some(properties(format, meta, table)?))
+                .map_err(pq_err(&path))?;
+        Ok(Self {
+            path,
+            writer,
+            rows: 0,
+        })
+    }
+
+    /// Append a batch.
+    pub(crate) fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        self.rows += batch.num_rows() as u64;
+        self.writer.write(batch).map_err(pq_err(&self.path))
+    }
+
+    /// Rows written so far.
+    pub(crate) fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// Write the footer and fsync; returns (rows, bytes). The file is complete and durable afterwards.
+    pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
+        self.writer.finish().map_err(pq_err(&self.path))?;
+        let file = self.writer.inner();
+        file.sync_all().map_err(io_err("fsync", &self.path))?;
+        let bytes = file.metadata().map_err(io_err("stat", &self.path))?.len();
+        Ok((self.rows, bytes))
+    }
+}
+
+/// Open a part file for reading, checking its columns against `expected` (names and types, in order).
+pub(crate) fn open_part(
+    path: &Path,
+    expected: &SchemaRef,
+    table: Table,
+    batch_rows: usize,
+) -> Result<ParquetRecordBatchReader> {
+    let bad = |reason: String| StoreError::BadPart {
+        path: path.to_path_buf(),
+        table: table.name(),
+        reason,
+    };
+    let file = File::open(path).map_err(io_err("open", path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
+    check_schema(builder.schema(), expected).map_err(bad)?;
+    builder
+        .with_batch_size(batch_rows.max(1))
+        .build()
+        .map_err(pq_err(path))
+}
+
+fn check_schema(found: &SchemaRef, expected: &SchemaRef) -> std::result::Result<(), String> {
+    let names = |s: &SchemaRef| {
+        s.fields()
+            .iter()
+            .map(|f| format!("{}: {}", f.name(), f.data_type()))
+            .collect::<Vec<_>>()
+    };
+    let (f, e) = (names(found), names(expected));
+    if f != e {
+        return Err(format!(
+            "columns are [{}], expected [{}]",
+            f.join(", "),
+            e.join(", ")
+        ));
+    }
+    Ok(())
+}
+
+/// Read only the `job_key` column of a `jobs` part.
+pub(crate) fn read_job_keys(path: &Path, expected: &SchemaRef) -> Result<Vec<JobKey>> {
+    let bad = |reason: String| StoreError::BadPart {
+        path: path.to_path_buf(),
+        table: "jobs",
+        reason,
+    };
+    let file = File::open(path).map_err(io_err("open", path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
+    check_schema(builder.schema(), expected).map_err(bad)?;
+    let mask = ProjectionMask::leaves(builder.parquet_schema(), [0]);
+    let reader = builder
+        .with_projection(mask)
+        .with_batch_size(65_536)
+        .build()
+        .map_err(pq_err(path))?;
+    let mut keys = Vec::new();
+    for batch in reader {
+        let batch = batch.map_err(|source| StoreError::Arrow {
+            context: format!("reading {}", path.display()),
+            source,
+        })?;
+        for text in batch.column(0).as_string::<i32>().iter() {
+            let text = text.ok_or_else(|| bad("null job_key".to_string()))?;
+            keys.push(parse_job_key_hex(text).map_err(|e| bad(e.to_string()))?);
+        }
+    }
+    Ok(keys)
+}
+
+/// Footer key-value metadata of a part file.
+pub fn read_part_metadata(path: &Path) -> Result<Vec<(String, Option<String>)>> {
+    let file = File::open(path).map_err(io_err("open", path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
+    let kv = builder
+        .metadata()
+        .file_metadata()
+        .key_value_metadata()
+        .cloned()
+        .unwrap_or_default();
+    Ok(kv.into_iter().map(|kv| (kv.key, kv.value)).collect())
+}

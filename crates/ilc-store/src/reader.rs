@@ -1,0 +1,344 @@
+//! Reading a results folder from Rust (for `ilc-sweep summary`, `collect`, tests): only the part files the
+//! manifest lists are ever read, whatever else lies in the folder.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use crate::error::{Result, StoreError};
+use crate::folder::recover;
+use crate::folder::Recovery;
+use crate::key::JobKey;
+use crate::layout::{table_dir, tmp_name};
+use crate::lock::FolderLock;
+use crate::manifest::{read_manifest, Manifest};
+use crate::merge::merge_table;
+use crate::part::{read_job_keys, FileMeta};
+use crate::record::{CurveRows, JobRow, SignalRows};
+use crate::rows::{PartRows, TableRow};
+use crate::schema::{Table, TableSchemas, SCHEMA_VERSION};
+use crate::sink::WriteCtx;
+use crate::writer::WriterOptions;
+
+fn read_committed_manifest(dir: &Path) -> Result<Manifest> {
+    let manifest = read_manifest(dir)?.ok_or_else(|| StoreError::NoResults {
+        dir: dir.to_path_buf(),
+    })?;
+    if manifest.schema_version != SCHEMA_VERSION {
+        return Err(StoreError::SchemaVersion {
+            dir: dir.to_path_buf(),
+            found: manifest.schema_version,
+            supported: SCHEMA_VERSION,
+        });
+    }
+    Ok(manifest)
+}
+
+/// Read-only view of a results folder's committed state. Takes no lock and changes nothing, so it can be
+/// used while a run is writing (it sees the commit current when it was opened).
+#[derive(Debug, Clone)]
+pub struct ResultsReader {
+    dir: PathBuf,
+    manifest: Manifest,
+    schemas: TableSchemas,
+}
+
+impl ResultsReader {
+    /// Open `dir` ([`StoreError::NoResults`] if it has no manifest).
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
+        let dir = dir.as_ref().to_path_buf();
+        let manifest = read_committed_manifest(&dir)?;
+        let schemas = TableSchemas::new(manifest.norms.clone(), manifest.signals);
+        Ok(Self {
+            dir,
+            manifest,
+            schemas,
+        })
+    }
+
+    /// The folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The committed manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The study's schemas.
+    pub fn schemas(&self) -> &TableSchemas {
+        &self.schemas
+    }
+
+    /// Paths of the committed part files of `table`. A part committed just before a crash may still sit
+    /// under its temporary name (until the next open for writing renames it); that path is returned then.
+    pub fn part_paths(&self, table: Table) -> Vec<PathBuf> {
+        let tdir = table_dir(&self.dir, table);
+        self.manifest
+            .parts(table)
+            .iter()
+            .map(|p| {
+                let path = tdir.join(&p.file);
+                let tmp = tdir.join(tmp_name(&p.file));
+                if !path.exists() && tmp.exists() {
+                    tmp
+                } else {
+                    path
+                }
+            })
+            .collect()
+    }
+
+    /// Keys of all committed jobs.
+    pub fn committed_keys(&self) -> Result<BTreeSet<JobKey>> {
+        let mut keys = BTreeSet::new();
+        for path in self.part_paths(Table::Jobs) {
+            keys.extend(read_job_keys(&path, &self.schemas.jobs)?);
+        }
+        Ok(keys)
+    }
+
+    fn rows<T: TableRow>(&self) -> TableRows<T> {
+        TableRows {
+            paths: self.part_paths(T::TABLE).into(),
+            current: None,
+            schemas: self.schemas.clone(),
+        }
+    }
+
+    /// All committed `jobs` rows (part by part; each part sorted by key).
+    pub fn jobs(&self) -> TableRows<JobRow> {
+        self.rows()
+    }
+
+    /// All committed curves, one [`CurveRows`] per job.
+    pub fn curves(&self) -> TableRows<CurveRows> {
+        self.rows()
+    }
+
+    /// All committed signals, one [`SignalRows`] per (job, trial).
+    pub fn signals(&self) -> TableRows<SignalRows> {
+        self.rows()
+    }
+
+    /// Counts over the committed jobs.
+    pub fn summary(&self) -> Result<Summary> {
+        let mut s = Summary {
+            curve_rows: self.manifest.rows(Table::Curves),
+            signal_rows: self.manifest.rows(Table::Signals),
+            ..Summary::default()
+        };
+        for row in self.jobs() {
+            s.add(&row?);
+        }
+        Ok(s)
+    }
+}
+
+/// Records of one table across all committed parts.
+pub struct TableRows<T: TableRow> {
+    paths: VecDeque<PathBuf>,
+    current: Option<PartRows<T>>,
+    schemas: TableSchemas,
+}
+
+impl<T: TableRow> Iterator for TableRows<T> {
+    type Item = Result<T>;
+
+    fn next(&mut self) -> Option<Result<T>> {
+        loop {
+            if let Some(cur) = self.current.as_mut() {
+                match cur.next() {
+                    Some(item) => return Some(item),
+                    None => self.current = None,
+                }
+            }
+            let path = self.paths.pop_front()?;
+            match PartRows::open(path, &self.schemas, 8192) {
+                Ok(rows) => self.current = Some(rows),
+                Err(e) => {
+                    self.paths.clear();
+                    return Some(Err(e));
+                }
+            }
+        }
+    }
+}
+
+/// Counts over a folder's committed jobs.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Summary {
+    /// Committed jobs.
+    pub jobs: u64,
+    /// Jobs that reached the tolerance.
+    pub converged: u64,
+    /// Jobs whose divergence rule fired.
+    pub diverged: u64,
+    /// Jobs that failed (their `error` column is set).
+    pub failed: u64,
+    /// Jobs that neither converged, diverged nor failed (e.g. ran out of trials).
+    pub undecided: u64,
+    /// Jobs per termination reason.
+    pub by_termination: BTreeMap<String, u64>,
+    /// Jobs where the theorem's sufficient condition holds.
+    pub theorem_holds: u64,
+    /// Jobs where it does not hold.
+    pub theorem_fails: u64,
+    /// Jobs where it could not be evaluated.
+    pub theorem_unknown: u64,
+    /// Jobs with at least one violation of the inequality with the re-derived rho_bar.
+    pub jobs_with_violations: u64,
+    /// Total violations with the re-derived rho_bar.
+    pub violations: u64,
+    /// Jobs with at least one violation with the paper's rho_bar.
+    pub jobs_with_violations_paper: u64,
+    /// Total violations with the paper's rho_bar.
+    pub violations_paper: u64,
+    /// Committed rows of `curves`.
+    pub curve_rows: u64,
+    /// Committed rows of `signals`.
+    pub signal_rows: u64,
+}
+
+impl Summary {
+    /// Count one job.
+    pub fn add(&mut self, row: &JobRow) {
+        self.jobs += 1;
+        if row.error.is_some() {
+            self.failed += 1;
+        } else if row.converged {
+            self.converged += 1;
+        } else if row.diverged {
+            self.diverged += 1;
+        } else {
+            self.undecided += 1;
+        }
+        *self
+            .by_termination
+            .entry(row.termination.clone())
+            .or_default() += 1;
+        match row.theorem_holds {
+            Some(true) => self.theorem_holds += 1,
+            Some(false) => self.theorem_fails += 1,
+            None => self.theorem_unknown += 1,
+        }
+        let v = u64::from(row.violations.unwrap_or(0));
+        self.violations += v;
+        self.jobs_with_violations += u64::from(v > 0);
+        let vp = u64::from(row.violations_paper.unwrap_or(0));
+        self.violations_paper += vp;
+        self.jobs_with_violations_paper += u64::from(vp > 0);
+    }
+}
+
+impl fmt::Display for Summary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let pct = |n: u64| {
+            if self.jobs == 0 {
+                0.0
+            } else {
+                100.0 * n as f64 / self.jobs as f64
+            }
+        };
+        writeln!(
+            f,
+            "{} jobs: {} converged, {} diverged, {} failed, {} undecided",
+            self.jobs, self.converged, self.diverged, self.failed, self.undecided
+        )?;
+        let terms: Vec<String> = self
+            .by_termination
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect();
+        writeln!(f, "termination: {}", terms.join(", "))?;
+        writeln!(
+            f,
+            "theorem condition holds for {} jobs ({:.1}%), fails for {}, unknown for {}",
+            self.theorem_holds,
+            pct(self.theorem_holds),
+            self.theorem_fails,
+            self.theorem_unknown
+        )?;
+        writeln!(
+            f,
+            "violations: rho_bar {} in {} jobs, rho_bar_paper {} in {} jobs",
+            self.violations,
+            self.jobs_with_violations,
+            self.violations_paper,
+            self.jobs_with_violations_paper
+        )?;
+        write!(
+            f,
+            "curves: {} rows, signals: {} rows",
+            self.curve_rows, self.signal_rows
+        )
+    }
+}
+
+/// What [`compact`] did.
+#[derive(Debug, Clone, Default)]
+pub struct CompactReport {
+    /// Part files per table before (jobs, curves, signals).
+    pub files_before: [usize; 3],
+    /// Part files per table after.
+    pub files_after: [usize; 3],
+    /// Bytes of part files before.
+    pub bytes_before: u64,
+    /// Bytes of part files after.
+    pub bytes_after: u64,
+    /// Crash leftovers cleaned up first.
+    pub recovery: Recovery,
+}
+
+/// Merge all committed part files of every table of `dir` into as few files as
+/// [`WriterOptions::target_part_rows`] allows, each sorted by (job key, trial), under the folder lock.
+/// The manifest is replaced atomically per table; a crash at any point leaves the folder readable, with
+/// nothing lost or doubled once it is next opened.
+pub fn compact(
+    dir: impl AsRef<Path>,
+    tool_version: &str,
+    options: &WriterOptions,
+) -> Result<CompactReport> {
+    let dir = dir.as_ref();
+    read_committed_manifest(dir)?;
+    let (_lock, _) = FolderLock::acquire(dir, tool_version)?;
+    let mut manifest = read_committed_manifest(dir)?;
+    let mut report = CompactReport {
+        recovery: recover(dir, &manifest)?,
+        ..CompactReport::default()
+    };
+    let bytes = |m: &Manifest| {
+        Table::ALL
+            .iter()
+            .flat_map(|t| m.parts(*t))
+            .map(|p| p.bytes)
+            .sum::<u64>()
+    };
+    report.bytes_before = bytes(&manifest);
+    let ctx = WriteCtx {
+        schemas: TableSchemas::new(manifest.norms.clone(), manifest.signals),
+        format: options.format.clone(),
+        meta: FileMeta {
+            study_text: manifest.study_text.clone(),
+            study_hash: manifest.study_hash.clone(),
+            tool_version: tool_version.to_string(),
+        },
+        batch_rows: options.batch_rows.max(1),
+    };
+    for (i, table) in Table::ALL.into_iter().enumerate() {
+        let victims = manifest.parts(table).to_vec();
+        report.files_before[i] = victims.len();
+        merge_table(
+            dir,
+            &ctx,
+            &mut manifest,
+            table,
+            &victims,
+            options.target_part_rows,
+        )?;
+        report.files_after[i] = manifest.parts(table).len();
+    }
+    report.bytes_after = bytes(&manifest);
+    Ok(report)
+}

@@ -1,0 +1,456 @@
+//! The results-folder writer: open (create, resume or start fresh) under the folder lock, take finished
+//! jobs, and commit them durably.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use crate::error::{io_err, Result, StoreError};
+use crate::folder::{classify, load_keys, recover, FolderKind, Recovery};
+use crate::key::{job_key_hex, JobKey};
+use crate::lock::{FolderLock, LockInfo};
+use crate::manifest::{read_manifest, write_manifest, Manifest};
+use crate::merge::{merge_table, tiered_victims};
+use crate::part::{FileMeta, PartFormat};
+use crate::record::{CurveRows, JobRecord, JobRow, SignalRows};
+use crate::rows::TableRow;
+use crate::schema::{NormSet, SignalLayout, Table, TableSchemas, SCHEMA_VERSION};
+use crate::sink::{discard, publish, PartSink, StagedPart, WriteCtx};
+
+/// What a run writes: the study (canonical text and its hash, both from ilc-study), the tool version, and
+/// the study's table layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResultsSpec {
+    /// Canonical study text (stored in the manifest and in every part file's footer).
+    pub study_text: String,
+    /// Hash of the canonical text; a folder only resumes a study with the same hash.
+    pub study_hash: String,
+    /// Version of the tool writing (e.g. the CLI's `CARGO_PKG_VERSION`).
+    pub tool_version: String,
+    /// Recorded norms.
+    pub norms: NormSet,
+    /// Signal channels.
+    pub signals: SignalLayout,
+}
+
+/// How to treat a folder that already holds results.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OpenMode {
+    /// Keep committed jobs and add to them (the study hash must match).
+    #[default]
+    Resume,
+    /// Discard previous results (only in a recognisable results folder) and start over.
+    Fresh,
+}
+
+/// Tuning of the writer. Defaults suit real studies; tests use small values.
+#[derive(Debug, Clone)]
+pub struct WriterOptions {
+    /// Part-file encoding (row-group size, zstd level).
+    pub format: PartFormat,
+    /// Rows per encoded Arrow batch.
+    pub batch_rows: usize,
+    /// Commit on its own once any table has this many uncommitted rows (bounds memory whatever the engine's
+    /// commit interval).
+    pub auto_commit_rows: usize,
+    /// Part files at or above this many rows are final; smaller ones get merged.
+    pub target_part_rows: u64,
+    /// Merge small part files of one size tier once there are this many (tiered merging keeps the file
+    /// count logarithmic in the number of commits).
+    pub merge_fan_in: usize,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        let format = PartFormat::default();
+        Self {
+            auto_commit_rows: format.row_group_rows,
+            format,
+            batch_rows: 8192,
+            target_part_rows: 1_000_000,
+            merge_fan_in: 16,
+        }
+    }
+}
+
+/// What opening a folder found and did.
+#[derive(Debug, Clone, Default)]
+pub struct OpenReport {
+    /// The folder held no results before (new, or empty).
+    pub created: bool,
+    /// Jobs already committed (the engine skips them).
+    pub resumed_jobs: u64,
+    /// Jobs discarded by [`OpenMode::Fresh`].
+    pub discarded_jobs: u64,
+    /// Crash leftovers cleaned up and committed parts rolled forward.
+    pub recovery: Recovery,
+    /// A stale lock taken over (its holder is no longer running).
+    pub took_over_lock: Option<LockInfo>,
+    /// Non-fatal observations (tool version changed, duplicate keys found).
+    pub warnings: Vec<String>,
+}
+
+/// What a commit did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CommitReport {
+    /// Jobs committed by this call.
+    pub jobs: u64,
+    /// Part files written by this call (merged files included).
+    pub parts_written: usize,
+    /// Total committed jobs afterwards.
+    pub committed_jobs: u64,
+}
+
+/// Writes one results folder; holds its lock for its whole life.
+///
+/// Push finished jobs with [`ResultsWriter::push`]; [`ResultsWriter::commit`] makes everything pushed
+/// durable (the engine calls it every few seconds and on SIGINT/SIGTERM); [`ResultsWriter::finish`]
+/// commits, tidies small parts and releases the lock. Dropping the writer releases the lock but does not
+/// commit: uncommitted jobs are simply absent on the next open, and get re-run.
+#[derive(Debug)]
+pub struct ResultsWriter {
+    dir: PathBuf,
+    ctx: WriteCtx,
+    options: WriterOptions,
+    manifest: Manifest,
+    committed: HashSet<JobKey>,
+    pending_keys: HashSet<JobKey>,
+    jobs: Vec<JobRow>,
+    curves: Vec<CurveRows>,
+    signals: Vec<SignalRows>,
+    pending_rows: [usize; 3],
+    _lock: FolderLock,
+}
+
+impl ResultsWriter {
+    /// Open results folder `dir` for writing (creating it if needed).
+    ///
+    /// - A folder that exists, is not empty and has no ilc-sweep manifest is refused
+    ///   ([`StoreError::NotAResultsFolder`]) in every mode; nothing in it is touched.
+    /// - The folder lock is taken first; a live holder is [`StoreError::LockHeld`], a dead one is taken over.
+    /// - [`OpenMode::Resume`]: the study hash must match ([`StoreError::StudyMismatch`] otherwise); committed
+    ///   keys are loaded for [`ResultsWriter::is_committed`].
+    /// - [`OpenMode::Fresh`]: an empty manifest is committed first, then every old part is deleted.
+    /// - In both modes leftovers of a crash are cleaned up (never read) and committed parts caught between
+    ///   commit and rename are rolled forward.
+    pub fn open(
+        dir: impl AsRef<Path>,
+        spec: ResultsSpec,
+        mode: OpenMode,
+        options: WriterOptions,
+    ) -> Result<(Self, OpenReport)> {
+        let dir = dir.as_ref().to_path_buf();
+        match classify(&dir)? {
+            FolderKind::Foreign(entry) => return Err(StoreError::NotAResultsFolder { dir, entry }),
+            FolderKind::Missing => std::fs::create_dir_all(&dir).map_err(io_err("create", &dir))?,
+            FolderKind::Empty | FolderKind::Results => {}
+        }
+        let (lock, took_over_lock) = FolderLock::acquire(&dir, &spec.tool_version)?;
+        let kind = classify(&dir)?;
+        if let FolderKind::Foreign(entry) = kind {
+            return Err(StoreError::NotAResultsFolder { dir, entry });
+        }
+        let mut report = OpenReport {
+            took_over_lock,
+            ..OpenReport::default()
+        };
+        let fresh_manifest = |previous: Option<&Manifest>| {
+            let mut m = Manifest::empty(
+                &spec.study_hash,
+                &spec.study_text,
+                &spec.tool_version,
+                spec.norms.clone(),
+                spec.signals,
+            );
+            if let Some(p) = previous {
+                m.generation = p.generation + 1;
+                m.next_part = p.next_part;
+            }
+            m
+        };
+        let existing = read_manifest(&dir);
+        let manifest = match (mode, existing) {
+            (OpenMode::Fresh, Ok(previous)) => {
+                report.created = previous.is_none();
+                report.discarded_jobs = previous.as_ref().map_or(0, |p| p.committed_jobs);
+                let m = fresh_manifest(previous.as_ref());
+                write_manifest(&dir, &m)?;
+                m
+            }
+            (OpenMode::Fresh, Err(StoreError::CorruptManifest { .. })) => {
+                let m = fresh_manifest(None);
+                write_manifest(&dir, &m)?;
+                m
+            }
+            (_, Err(e)) => return Err(e),
+            (OpenMode::Resume, Ok(None)) => {
+                report.created = true;
+                let m = fresh_manifest(None);
+                write_manifest(&dir, &m)?;
+                m
+            }
+            (OpenMode::Resume, Ok(Some(m))) => {
+                check_resumable(&dir, &m, &spec)?;
+                if m.tool_version != spec.tool_version {
+                    report.warnings.push(format!(
+                        "resuming results written by ilc-sweep {} with {}",
+                        m.tool_version, spec.tool_version
+                    ));
+                }
+                m
+            }
+        };
+        report.recovery = recover(&dir, &manifest)?;
+        let schemas = TableSchemas::new(spec.norms.clone(), spec.signals);
+        let (committed, duplicates) = load_keys(&dir, &manifest, &schemas)?;
+        if duplicates > 0 {
+            report.warnings.push(format!(
+                "{duplicates} committed job keys occur more than once in {}",
+                dir.join("jobs").display()
+            ));
+        }
+        report.resumed_jobs = committed.len() as u64;
+        let ctx = WriteCtx {
+            schemas,
+            format: options.format.clone(),
+            meta: FileMeta {
+                study_text: spec.study_text,
+                study_hash: spec.study_hash,
+                tool_version: spec.tool_version,
+            },
+            batch_rows: options.batch_rows.max(1),
+        };
+        let writer = Self {
+            dir,
+            ctx,
+            options,
+            manifest,
+            committed,
+            pending_keys: HashSet::new(),
+            jobs: Vec::new(),
+            curves: Vec::new(),
+            signals: Vec::new(),
+            pending_rows: [0; 3],
+            _lock: lock,
+        };
+        Ok((writer, report))
+    }
+
+    /// The results folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The study's table schemas.
+    pub fn schemas(&self) -> &TableSchemas {
+        &self.ctx.schemas
+    }
+
+    /// The current (last committed) manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// Keys of all committed jobs (before this run and by its commits so far).
+    pub fn committed_keys(&self) -> &HashSet<JobKey> {
+        &self.committed
+    }
+
+    /// Whether job `key` is committed (the engine skips such jobs).
+    pub fn is_committed(&self, key: JobKey) -> bool {
+        self.committed.contains(&key)
+    }
+
+    /// Jobs pushed but not yet committed.
+    pub fn pending_jobs(&self) -> usize {
+        self.jobs.len()
+    }
+
+    /// Add a finished job (its rows in all tables). Commits by itself when the uncommitted rows of any table
+    /// reach [`WriterOptions::auto_commit_rows`]. A key already committed or pending is
+    /// [`StoreError::DuplicateJob`]; a record not matching the layout is [`StoreError::InvalidRow`].
+    pub fn push(&mut self, record: JobRecord) -> Result<()> {
+        record.validate(&self.ctx.schemas)?;
+        let key = record.job.job_key;
+        if self.committed.contains(&key) || !self.pending_keys.insert(key) {
+            return Err(StoreError::DuplicateJob {
+                job_key: job_key_hex(key),
+            });
+        }
+        self.pending_rows[0] += 1;
+        self.jobs.push(record.job);
+        if let Some(curve) = record.curve {
+            self.pending_rows[1] += curve.row_count();
+            self.curves.push(curve);
+        }
+        for s in record.signals {
+            self.pending_rows[2] += s.row_count();
+            self.signals.push(s);
+        }
+        if self
+            .pending_rows
+            .iter()
+            .any(|&r| r >= self.options.auto_commit_rows.max(1))
+        {
+            self.commit()?;
+        }
+        Ok(())
+    }
+
+    /// Make every pushed job durable: write one part file per table (sorted by key, then trial) under a
+    /// temporary name, fsync, commit a new manifest (the atomic commit point), rename the parts into place,
+    /// then merge small parts if a size tier is full. If it fails before the manifest is replaced, nothing
+    /// is committed and the pushed jobs stay pending (a later commit retries them).
+    pub fn commit(&mut self) -> Result<CommitReport> {
+        let mut report = CommitReport {
+            committed_jobs: self.committed.len() as u64,
+            ..CommitReport::default()
+        };
+        if self.jobs.is_empty() {
+            return Ok(report);
+        }
+        self.jobs.sort_unstable_by_key(|r| r.job_key);
+        self.curves.sort_unstable_by_key(|c| c.job_key);
+        self.signals.sort_unstable_by_key(|s| (s.job_key, s.trial));
+        let mut next_part = self.manifest.next_part;
+        let mut staged: Vec<StagedPart> = Vec::new();
+        let written = (|| -> Result<()> {
+            staged.extend(write_sorted(
+                &self.ctx,
+                &self.dir,
+                &mut next_part,
+                &self.jobs,
+            )?);
+            staged.extend(write_sorted(
+                &self.ctx,
+                &self.dir,
+                &mut next_part,
+                &self.curves,
+            )?);
+            staged.extend(write_sorted(
+                &self.ctx,
+                &self.dir,
+                &mut next_part,
+                &self.signals,
+            )?);
+            Ok(())
+        })();
+        if let Err(e) = written {
+            discard(&staged);
+            return Err(e);
+        }
+        let mut next = self.manifest.clone();
+        next.generation += 1;
+        next.next_part = next_part;
+        next.committed_jobs += self.jobs.len() as u64;
+        next.tool_version = self.ctx.meta.tool_version.clone();
+        for s in &staged {
+            next.parts_mut(s.table).push(s.entry.clone());
+        }
+        if let Err(e) = write_manifest(&self.dir, &next) {
+            discard(&staged);
+            return Err(e);
+        }
+        // Committed: from here on the jobs are durable whatever happens.
+        self.manifest = next;
+        report.jobs = self.jobs.len() as u64;
+        report.parts_written = staged.len();
+        self.committed.extend(self.pending_keys.drain());
+        self.jobs.clear();
+        self.curves.clear();
+        self.signals.clear();
+        self.pending_rows = [0; 3];
+        report.committed_jobs = self.committed.len() as u64;
+        publish(&self.dir, &staged)?;
+        for table in Table::ALL {
+            let victims = tiered_victims(
+                &self.manifest,
+                table,
+                self.options.merge_fan_in,
+                self.options.target_part_rows,
+            );
+            if !victims.is_empty() {
+                merge_table(
+                    &self.dir,
+                    &self.ctx,
+                    &mut self.manifest,
+                    table,
+                    &victims,
+                    self.options.target_part_rows,
+                )?;
+                report.parts_written += 1;
+            }
+        }
+        Ok(report)
+    }
+
+    /// Commit, merge every remaining small part of each table into files of about
+    /// [`WriterOptions::target_part_rows`] rows, and release the lock. Returns the final manifest.
+    pub fn finish(mut self) -> Result<Manifest> {
+        self.commit()?;
+        for table in Table::ALL {
+            let small: Vec<_> = self
+                .manifest
+                .parts(table)
+                .iter()
+                .filter(|p| p.rows < self.options.target_part_rows)
+                .cloned()
+                .collect();
+            if small.len() >= 2 {
+                merge_table(
+                    &self.dir,
+                    &self.ctx,
+                    &mut self.manifest,
+                    table,
+                    &small,
+                    self.options.target_part_rows,
+                )?;
+            }
+        }
+        Ok(self.manifest.clone())
+    }
+}
+
+/// Write already-sorted records of one table as one part file (none if there are no records).
+fn write_sorted<T: TableRow>(
+    ctx: &WriteCtx,
+    dir: &Path,
+    next_part: &mut u64,
+    rows: &[T],
+) -> Result<Vec<StagedPart>> {
+    PartSink::<T>::new(ctx, dir, next_part, u64::MAX).write_slice(rows)
+}
+
+/// Refuse to resume a folder written for another study or layout.
+fn check_resumable(dir: &Path, m: &Manifest, spec: &ResultsSpec) -> Result<()> {
+    if m.schema_version != SCHEMA_VERSION {
+        return Err(StoreError::SchemaVersion {
+            dir: dir.to_path_buf(),
+            found: m.schema_version,
+            supported: SCHEMA_VERSION,
+        });
+    }
+    if m.study_hash != spec.study_hash {
+        return Err(StoreError::StudyMismatch {
+            dir: dir.to_path_buf(),
+            existing: m.study_hash.clone(),
+            requested: spec.study_hash.clone(),
+        });
+    }
+    if m.norms != spec.norms {
+        return Err(StoreError::SpecMismatch {
+            dir: dir.to_path_buf(),
+            what: "recorded norms",
+            existing: m.norms.names().join(","),
+            requested: spec.norms.names().join(","),
+        });
+    }
+    if m.signals != spec.signals {
+        return Err(StoreError::SpecMismatch {
+            dir: dir.to_path_buf(),
+            what: "signal channels (outputs, inputs)",
+            existing: format!("({}, {})", m.signals.outputs, m.signals.inputs),
+            requested: format!("({}, {})", spec.signals.outputs, spec.signals.inputs),
+        });
+    }
+    Ok(())
+}
