@@ -348,7 +348,8 @@ pub fn run_batch_with_kernel(
         if group.is_empty() {
             continue;
         }
-        let results = Batch::new(op, jobs, &group, raw, kernel.name()).run(op, kernel, par);
+        let members: Vec<&JobInput<'_>> = group.iter().map(|&i| &jobs[i]).collect();
+        let results = Batch::new(op, members, raw, kernel.name()).run(op, kernel, par);
         for (i, r) in group.into_iter().zip(results) {
             out[i] = Some(r);
         }
@@ -433,114 +434,58 @@ pub fn validate_job(op: &Operator, job: &JobInput<'_>) -> Result<(), CoreError> 
 struct JobState {
     gauss: Gaussian,
     outcome: JobOutcome,
-    /// Lebesgue recorded norms: (index into norms, last two controllable-sample norms, max seen).
+    /// For each ratio check: (index into recorded norms, ||e_{k-1}||, ||e_k||, max seen).
     ratio_hist: Vec<(usize, f64, f64, f64)>,
-    stopped: bool,
 }
 
-struct Batch {
+/// Jobs of one group advancing together; columns of every buffer are jobs.
+struct Batch<'j, 'a> {
+    jobs: Vec<&'j JobInput<'a>>,
     n: usize,
     m: usize,
     r: usize,
-    nx: usize,
+    lam: usize,
+    dt: f64,
     raw: bool,
     /// Inputs u_k (N r x J).
     u: Mat<f64>,
     e_prev: Mat<f64>,
     e_cur: Mat<f64>,
     e_new: Mat<f64>,
-    /// Stacked [w; r] (raw) or w alone.
+    /// [w; r] (raw) or w alone.
     wr: Mat<f64>,
     /// Constant S r term (deterministic jobs).
     sr: Mat<f64>,
-    /// Measurement noise of the current trial (raw only).
+    /// Measurement noise of the current trial (raw with noise only).
     noise: Mat<f64>,
-    /// Scratch: true error of one job, and x0 draw.
+    /// Scratch: the true error of one job; the x0 draw.
     etrue: Vec<f64>,
     x0: Vec<f64>,
-    /// Batch column -> index into `group`.
+    /// Batch column -> job index in `jobs`.
     col_job: Vec<usize>,
+    active: usize,
     states: Vec<JobState>,
 }
 
-impl Batch {
-    fn new(
-        op: &Operator,
-        jobs: &[JobInput<'_>],
-        group: &[usize],
-        raw: bool,
-        kernel: &'static str,
-    ) -> Self {
+impl<'j, 'a> Batch<'j, 'a> {
+    fn new(op: &Operator, jobs: Vec<&'j JobInput<'a>>, raw: bool, kernel: &'static str) -> Self {
         let n = op.n_samples();
         let m = op.n_outputs();
         let r = op.n_inputs();
         let nx = op.plant().n_states();
-        let j = group.len();
+        let j = jobs.len();
         let lam = op.lead();
-        let states = group
+        let states = jobs.iter().map(|job| new_state(op, job, kernel)).collect();
+        let any_noise = jobs
             .iter()
-            .map(|&gi| {
-                let job = &jobs[gi];
-                let s = job.settings;
-                let bounds = Bounds::compute(op, job.law, s.continuous_integrals);
-                let nn = s.recorded_norms.len();
-                let mut outcome = JobOutcome::rejected(Termination::MaxTrials, kernel);
-                outcome.law = Some(job.law.law);
-                outcome.lead = lam;
-                outcome.relative_degree = op.relative_degree();
-                outcome.norms = s.recorded_norms.clone();
-                outcome.curves = (0..nn).map(|_| Vec::with_capacity(s.max_trials)).collect();
-                outcome.final_norms = vec![f64::NAN; nn];
-                outcome.best_norms = vec![f64::INFINITY; nn];
-                outcome.best_trials = vec![0; nn];
-                outcome.spectral_radius = bounds.spectral_radius;
-                outcome.bounds = bounds;
-                outcome.bound_check_applicable = s.perturbation.is_deterministic();
-                outcome.ratio_checks = s
-                    .recorded_norms
-                    .iter()
-                    .filter(|nm| nm.is_lebesgue())
-                    .map(|&norm| RatioCheck {
-                        norm,
-                        max_ratio: f64::NAN,
-                        checked: 0,
-                        violations: 0,
-                        violations_paper: 0,
-                    })
-                    .collect();
-                let ratio_hist = s
-                    .recorded_norms
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, nm)| nm.is_lebesgue())
-                    .map(|(i, _)| (i, f64::NAN, f64::NAN, 0.0))
-                    .collect();
-                let mut trials: Vec<usize> = s.record_signals_trials.clone();
-                trials.sort_unstable();
-                trials.dedup();
-                outcome.signals = trials
-                    .into_iter()
-                    .filter(|&t| t >= 1 && t <= s.max_trials)
-                    .map(|trial| TrialSignals {
-                        trial,
-                        y: Mat::zeros(n, m),
-                        u: Mat::zeros(n, r),
-                        e: Mat::zeros(n, m),
-                    })
-                    .collect();
-                JobState {
-                    gauss: Gaussian::new(job.seed),
-                    outcome,
-                    ratio_hist,
-                    stopped: false,
-                }
-            })
-            .collect();
+            .any(|jb| jb.settings.perturbation.noise_sigma > 0.0);
         Self {
+            jobs,
             n,
             m,
             r,
-            nx,
+            lam,
+            dt: op.dt(),
             raw,
             u: Mat::zeros(n * r, j),
             e_prev: Mat::zeros(n * m, j),
@@ -548,20 +493,23 @@ impl Batch {
             e_new: Mat::zeros(n * m, j),
             wr: Mat::zeros(n * r + if raw { n * m } else { 0 }, j),
             sr: Mat::zeros(if raw { 0 } else { n * m }, j),
-            noise: Mat::zeros(if raw { n * m } else { 0 }, j),
+            noise: Mat::zeros(if raw && any_noise { n * m } else { 0 }, j),
             etrue: vec![0.0; n * m],
             x0: vec![0.0; nx],
             col_job: (0..j).collect(),
+            active: j,
             states,
         }
     }
 
-    /// Fills `self.x0` with this trial's initial state and writes r = yd - O x0 - v into
-    /// `dst` (and v into the noise buffer) for batch column `c`.
-    fn fill_reference(&mut self, op: &Operator, job: &JobInput<'_>, c: usize, dst_is_wr: bool) {
-        let (n, m, nx) = (self.n, self.m, self.nx);
+    /// Draws this trial's x0 (and noise) for column `c` and writes r = yd - O x0 - v into
+    /// rows `offset..offset + N m` of column `c` of `wr` (`to_wr`) or of `e_new`.
+    fn fill_reference(&mut self, op: &Operator, c: usize, to_wr: bool) {
+        let (n, m) = (self.n, self.m);
+        let ji = self.col_job[c];
+        let job = self.jobs[ji];
         let p = job.settings.perturbation;
-        let st = &mut self.states[self.col_job[c]];
+        let st = &mut self.states[ji];
         for (k, x) in self.x0.iter_mut().enumerate() {
             let nominal = job.x0.map_or(0.0, |x0| x0[k]);
             *x = if p.x0_sigma > 0.0 {
@@ -571,23 +519,22 @@ impl Batch {
             };
         }
         let free = op.free_response();
-        let offset = if dst_is_wr { n * self.r } else { 0 };
-        let dst: &mut [f64] = if dst_is_wr {
-            &mut self.wr.col_as_slice_mut(c)[offset..]
+        let dst: &mut [f64] = if to_wr {
+            &mut self.wr.col_as_slice_mut(c)[n * self.r..]
         } else {
-            self.e_prev.col_as_slice_mut(c)
+            self.e_new.col_as_slice_mut(c)
         };
         for i in 0..n {
             for a in 0..m {
                 let row = i * m + a;
                 let mut v = job.reference[(i, a)];
-                for (k, &x) in self.x0.iter().enumerate().take(nx) {
+                for (k, &x) in self.x0.iter().enumerate() {
                     v -= free[(row, k)] * x;
                 }
                 dst[row] = v;
             }
         }
-        if self.raw && p.noise_sigma > 0.0 {
+        if p.noise_sigma > 0.0 {
             let noise = self.noise.col_as_slice_mut(c);
             for (d, v) in dst.iter_mut().zip(noise.iter_mut()) {
                 *v = p.noise_sigma * st.gauss.next();
@@ -596,8 +543,347 @@ impl Batch {
         }
     }
 
-    fn run(self, _op: &Operator, _kernel: &mut dyn TrialKernel, _par: Par) -> Vec<JobOutcome> {
-        // Skeleton: the trial loop lands in the next commit.
+    fn run(mut self, op: &Operator, kernel: &mut dyn TrialKernel, par: Par) -> Vec<JobOutcome> {
+        let (n, m, r) = (self.n, self.m, self.r);
+        let nm = n * m;
+        let nr = n * r;
+        // Trial 1: open loop with the initial input.
+        for c in 0..self.active {
+            let job = self.jobs[self.col_job[c]];
+            let ucol = self.u.col_as_slice_mut(c);
+            match job.initial_input {
+                Some(u1) => {
+                    for i in 0..n {
+                        for k in 0..r {
+                            ucol[i * r + k] = u1[(i, k)];
+                        }
+                    }
+                }
+                None => ucol.fill(0.0),
+            }
+            self.fill_reference(op, c, false);
+        }
+        if !self.raw {
+            // The reference term is constant over trials: S r once per job.
+            kernel.apply_s(op, self.e_new.as_ref(), self.sr.as_mut(), par);
+        }
+        // e_1 = r - G u_1: e_new already holds r, so copy it to e_cur and run the kernel.
+        self.e_cur.as_mut().copy_from(self.e_new.as_ref());
+        kernel.open_loop(
+            op,
+            self.u.as_ref(),
+            self.e_cur.as_ref(),
+            self.e_new.as_mut(),
+            par,
+        );
+        self.after_trial(1);
+
+        let mut trial = 1;
+        while self.active > 0 {
+            trial += 1;
+            let j = self.active;
+            for c in 0..j {
+                self.learning_input(c, trial);
+                if self.raw {
+                    self.fill_reference(op, c, true);
+                }
+            }
+            if self.raw {
+                kernel.closed_loop_stacked(
+                    op,
+                    self.wr.as_ref().subcols(0, j),
+                    self.e_new.as_mut().subcols_mut(0, j),
+                    par,
+                );
+            } else {
+                kernel.closed_loop(
+                    op,
+                    self.wr.as_ref().subcols(0, j),
+                    self.sr.as_ref().subcols(0, j),
+                    self.e_new.as_mut().subcols_mut(0, j),
+                    par,
+                );
+            }
+            // u_{k+1} = w + K2 e_{k+1}.
+            let k2 = op.k2();
+            for c in 0..j {
+                let w = &self.wr.col_as_slice(c)[..nr];
+                let e = self.e_new.col_as_slice(c);
+                let u = self.u.col_as_slice_mut(c);
+                for i in 0..n {
+                    for k in 0..r {
+                        let mut s = w[i * r + k];
+                        for a in 0..m {
+                            s += k2[(k, a)] * e[i * m + a];
+                        }
+                        u[i * r + k] = s;
+                    }
+                }
+            }
+            self.after_trial(trial);
+        }
+        let _ = nm;
         self.states.into_iter().map(|s| s.outcome).collect()
+    }
+
+    /// w = u_k + Ld1 S e_{k-1} + K1 S e_k + Kd S Δ e_k into rows 0..N r of `wr[:, c]`.
+    /// `e_prev`/`e_cur` hold the measured errors of trials k-1 and k.
+    fn learning_input(&mut self, c: usize, trial: usize) {
+        let (n, m, r, lam) = (self.n, self.m, self.r, self.lam);
+        let job = self.jobs[self.col_job[c]];
+        let law = job.law;
+        let u = self.u.col_as_slice(c);
+        let ecur = self.e_cur.col_as_slice(c);
+        // For the first update e_0 is given by the convention.
+        let eprev: &[f64] = if trial == 2 && job.settings.e0 == E0Convention::RepeatFirst {
+            ecur
+        } else {
+            self.e_prev.col_as_slice(c)
+        };
+        let e0_zero = trial == 2 && job.settings.e0 == E0Convention::Zero;
+        let kd = law.kd.as_ref();
+        let inv_dt = 1.0 / self.dt;
+        let w = &mut self.wr.col_as_slice_mut(c)[..n * r];
+        for i in 0..n {
+            let src = i + lam;
+            for k in 0..r {
+                let mut s = u[i * r + k];
+                if src < n {
+                    for a in 0..m {
+                        let ek = ecur[src * m + a];
+                        if !e0_zero {
+                            s += law.ld1[(k, a)] * eprev[src * m + a];
+                        }
+                        s += law.k1[(k, a)] * ek;
+                        if let Some(kd) = kd {
+                            let before = if src > 0 {
+                                ecur[(src - 1) * m + a]
+                            } else {
+                                0.0
+                            };
+                            s += kd[(k, a)] * (ek - before) * inv_dt;
+                        }
+                    }
+                }
+                w[i * r + k] = s;
+            }
+        }
+    }
+
+    /// Evaluates the trial just computed in `e_new` for every active column, applies the
+    /// stop rules, rotates the error buffers and removes stopped jobs from the batch.
+    fn after_trial(&mut self, trial: usize) {
+        let (n, m, r, lam, dt) = (self.n, self.m, self.r, self.lam, self.dt);
+        let floor_factor = 8.0 * n as f64 * f64::EPSILON;
+        let mut c = 0;
+        // Rotate first: e_prev <- e_cur, e_cur <- e_new (the measured errors).
+        std::mem::swap(&mut self.e_prev, &mut self.e_cur);
+        std::mem::swap(&mut self.e_cur, &mut self.e_new);
+        while c < self.active {
+            let ji = self.col_job[c];
+            let job = self.jobs[ji];
+            let s = job.settings;
+            // True error = measured + noise.
+            let emeas = self.e_cur.col_as_slice(c);
+            let etrue: &[f64] = if self.noise.nrows() > 0 && s.perturbation.noise_sigma > 0.0 {
+                let v = self.noise.col_as_slice(c);
+                for ((t, e), vv) in self.etrue.iter_mut().zip(emeas).zip(v) {
+                    *t = e + vv;
+                }
+                &self.etrue
+            } else {
+                emeas
+            };
+            let ucol = self.u.col_as_slice(c);
+            let st = &mut self.states[ji];
+            let out = &mut st.outcome;
+            out.trials_run = trial;
+            for (k, norm) in s.recorded_norms.iter().enumerate() {
+                let v = norm.eval(etrue, m, dt);
+                out.curves[k].push(v);
+                out.final_norms[k] = v;
+                if v < out.best_norms[k] {
+                    out.best_norms[k] = v;
+                    out.best_trials[k] = trial;
+                }
+            }
+            out.uncontrollable_error_sup = sup_norm(&etrue[..lam * m], m);
+            let ctrl = &etrue[lam * m..];
+            out.controllable_error_sup = sup_norm(ctrl, m);
+            if lam > 0 && out.uncontrollable_error_sup != 0.0 {
+                out.bound_check_applicable = false;
+            }
+            // Theorem check on the controllable samples.
+            let b = &out.bounds;
+            let (rb, rbp) = (b.rho_bar, b.rho_bar_paper);
+            let (ok, okp) = (
+                b.rho_minus > 0.0 && rb < 1.0,
+                b.rho_minus_paper > 0.0 && rbp < 1.0,
+            );
+            for (check, hist) in out.ratio_checks.iter_mut().zip(st.ratio_hist.iter_mut()) {
+                let v = if lam == 0 {
+                    out.curves[hist.0][trial - 1]
+                } else {
+                    check.norm.eval(ctrl, m, dt)
+                };
+                if trial == 1 {
+                    // ||e_0|| := ||e_1|| (for e_0 = 0 the max is ||e_1|| as well).
+                    *hist = (hist.0, v, v, v);
+                    continue;
+                }
+                let den = hist.1.max(hist.2);
+                let floor = floor_factor * hist.3.max(v);
+                if v > floor || den > floor || !v.is_finite() {
+                    let ratio = v / den;
+                    if !(ratio <= check.max_ratio) {
+                        check.max_ratio = ratio;
+                    }
+                    check.checked += 1;
+                    if ok && !(v <= rb * den * (1.0 + 1e-9) + floor) {
+                        check.violations += 1;
+                    }
+                    if okp && !(v <= rbp * den * (1.0 + 1e-9) + floor) {
+                        check.violations_paper += 1;
+                    }
+                }
+                let seen = if v.is_finite() { hist.3.max(v) } else { hist.3 };
+                *hist = (hist.0, hist.2, v, seen);
+            }
+            out.max_ratio = out
+                .ratio_checks
+                .iter()
+                .map(|c| c.max_ratio)
+                .fold(f64::NAN, f64::max);
+            out.violations = out.ratio_checks.iter().map(|c| c.violations).sum();
+            out.violations_paper = out.ratio_checks.iter().map(|c| c.violations_paper).sum();
+            // Requested signals.
+            if let Some(sig) = out.signals.iter_mut().find(|t| t.trial == trial) {
+                for i in 0..n {
+                    for a in 0..m {
+                        let e = etrue[i * m + a];
+                        sig.e[(i, a)] = e;
+                        sig.y[(i, a)] = job.reference[(i, a)] - e;
+                    }
+                    for k in 0..r {
+                        sig.u[(i, k)] = ucol[i * r + k];
+                    }
+                }
+            }
+            // Stop rules: divergence, tolerance, trial budget.
+            let sup = sup_norm(etrue, m);
+            let u_finite = ucol.iter().all(|x| x.is_finite());
+            let mut stop = None;
+            if !sup.is_finite() || !u_finite {
+                stop = Some(Termination::DivergedNonFinite { trial });
+            } else if sup > s.divergence_threshold {
+                stop = Some(Termination::DivergedThreshold { trial });
+            } else {
+                let tol_value = s.tolerance_norm.eval(etrue, m, dt);
+                if tol_value <= s.tolerance && out.trials_to_tol.is_none() {
+                    out.trials_to_tol = Some(trial);
+                    out.converged = true;
+                    if s.stop_at_tolerance {
+                        stop = Some(Termination::ToleranceReached { trial });
+                    }
+                }
+            }
+            if stop.is_none() && trial >= s.max_trials {
+                stop = Some(Termination::MaxTrials);
+            }
+            match stop {
+                None => c += 1,
+                Some(t) => {
+                    if matches!(
+                        t,
+                        Termination::DivergedNonFinite { .. }
+                            | Termination::DivergedThreshold { .. }
+                    ) {
+                        out.diverged = true;
+                        out.diverged_at = Some(trial);
+                    }
+                    out.termination = t;
+                    self.remove_column(c);
+                }
+            }
+        }
+    }
+
+    /// Swaps column `c` with the last active column and shrinks the batch.
+    fn remove_column(&mut self, c: usize) {
+        let last = self.active - 1;
+        if c != last {
+            for buf in [
+                &mut self.u,
+                &mut self.e_prev,
+                &mut self.e_cur,
+                &mut self.e_new,
+                &mut self.wr,
+                &mut self.sr,
+                &mut self.noise,
+            ] {
+                if buf.nrows() > 0 {
+                    let (left, right) = buf.as_mut().split_at_col_mut(last);
+                    faer::perm::swap_cols(left.col_mut(c), right.col_mut(0));
+                }
+            }
+            self.col_job.swap(c, last);
+        }
+        self.active = last;
+    }
+}
+
+fn new_state(op: &Operator, job: &JobInput<'_>, kernel: &'static str) -> JobState {
+    let (n, m, r) = (op.n_samples(), op.n_outputs(), op.n_inputs());
+    let s = job.settings;
+    let bounds = Bounds::compute(op, job.law, s.continuous_integrals);
+    let nn = s.recorded_norms.len();
+    let mut outcome = JobOutcome::rejected(Termination::MaxTrials, kernel);
+    outcome.law = Some(job.law.law);
+    outcome.lead = op.lead();
+    outcome.relative_degree = op.relative_degree();
+    outcome.norms = s.recorded_norms.clone();
+    outcome.curves = (0..nn).map(|_| Vec::with_capacity(s.max_trials)).collect();
+    outcome.final_norms = vec![f64::NAN; nn];
+    outcome.best_norms = vec![f64::INFINITY; nn];
+    outcome.best_trials = vec![0; nn];
+    outcome.spectral_radius = bounds.spectral_radius;
+    outcome.bounds = bounds;
+    outcome.bound_check_applicable = s.perturbation.is_deterministic();
+    outcome.ratio_checks = s
+        .recorded_norms
+        .iter()
+        .filter(|nm| nm.is_lebesgue())
+        .map(|&norm| RatioCheck {
+            norm,
+            max_ratio: f64::NAN,
+            checked: 0,
+            violations: 0,
+            violations_paper: 0,
+        })
+        .collect();
+    let ratio_hist = s
+        .recorded_norms
+        .iter()
+        .enumerate()
+        .filter(|(_, nm)| nm.is_lebesgue())
+        .map(|(i, _)| (i, f64::NAN, f64::NAN, 0.0))
+        .collect();
+    let mut trials: Vec<usize> = s.record_signals_trials.clone();
+    trials.sort_unstable();
+    trials.dedup();
+    outcome.signals = trials
+        .into_iter()
+        .filter(|&t| t >= 1 && t <= s.max_trials)
+        .map(|trial| TrialSignals {
+            trial,
+            y: Mat::zeros(n, m),
+            u: Mat::zeros(n, r),
+            e: Mat::zeros(n, m),
+        })
+        .collect();
+    JobState {
+        gauss: Gaussian::new(job.seed),
+        outcome,
+        ratio_hist,
     }
 }
