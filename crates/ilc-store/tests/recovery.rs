@@ -1,0 +1,276 @@
+//! Resume and crash recovery: exactly the committed jobs come back; leftovers of a crash (temporary files,
+//! garbage or truncated part files, unlisted parts) are cleaned up and never read; a commit that fails
+//! leaves the previous commit intact and the jobs pending.
+
+mod common;
+
+use std::collections::{BTreeSet, HashSet};
+use std::path::Path;
+
+use common::{record, small_options, spec};
+use ilc_store::layout::{manifest_path, table_dir};
+use ilc_store::{OpenMode, ResultsReader, ResultsWriter, SignalLayout, StoreError, Table};
+
+const SISO: SignalLayout = SignalLayout::SISO;
+
+fn open(dir: &Path) -> (ResultsWriter, ilc_store::OpenReport) {
+    ResultsWriter::open(dir, spec("h", SISO), OpenMode::Resume, small_options()).unwrap()
+}
+
+fn counts(dir: &Path) -> (usize, usize, usize) {
+    let r = ResultsReader::open(dir).unwrap();
+    let jobs = r.jobs().map(|x| x.unwrap()).count();
+    let curves: usize = r.curves().map(|x| x.unwrap().trials as usize).sum();
+    let signals: usize = r.signals().map(|x| x.unwrap().t.len()).sum();
+    (jobs, curves, signals)
+}
+
+fn expected_counts(keys: impl Iterator<Item = u128>) -> (usize, usize, usize) {
+    let recs: Vec<_> = keys.map(|k| record(k, SISO)).collect();
+    let curves = recs
+        .iter()
+        .filter_map(|r| r.curve.as_ref())
+        .map(|c| c.trials as usize)
+        .sum();
+    let signals = recs
+        .iter()
+        .flat_map(|r| &r.signals)
+        .map(|s| s.t.len())
+        .sum();
+    (recs.len(), curves, signals)
+}
+
+#[test]
+fn resume_returns_exactly_the_committed_keys() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, report) = open(&dir);
+    assert!(report.created);
+    for k in 0..20 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    let c = w.commit().unwrap();
+    assert_eq!((c.jobs, c.committed_jobs), (20, 20));
+    for k in 20..25 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    assert_eq!(w.pending_jobs(), 5);
+    drop(w); // a run stopped without committing its last jobs
+
+    let (mut w, report) = open(&dir);
+    assert!(!report.created);
+    assert_eq!(report.resumed_jobs, 20);
+    assert_eq!(w.committed_keys(), &(0..20).collect::<HashSet<u128>>());
+    assert!(matches!(
+        w.push(record(3, SISO)),
+        Err(StoreError::DuplicateJob { .. })
+    ));
+    for k in 20..25 {
+        assert!(!w.is_committed(k));
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.finish().unwrap();
+    let r = ResultsReader::open(&dir).unwrap();
+    assert_eq!(
+        r.committed_keys().unwrap(),
+        (0..25).collect::<BTreeSet<u128>>()
+    );
+    assert_eq!(counts(&dir), expected_counts(0..25));
+    assert_eq!(r.manifest().committed_jobs, 25);
+}
+
+#[test]
+fn garbage_truncated_and_temporary_leftovers_are_cleaned_and_never_read() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    for k in 0..12 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.commit().unwrap();
+    drop(w);
+    let committed = expected_counts(0..12);
+    let jobs_dir = table_dir(&dir, Table::Jobs);
+    let curves_dir = table_dir(&dir, Table::Curves);
+    let real_part = ResultsReader::open(&dir).unwrap().part_paths(Table::Jobs)[0].clone();
+    let bytes = std::fs::read(&real_part).unwrap();
+    // What a crash (or a stray copy) can leave behind:
+    let leftovers = [
+        (
+            jobs_dir.join("part-000900.parquet"),
+            b"PAR1 this is not parquet".to_vec(),
+        ),
+        (
+            jobs_dir.join("part-000901.parquet"),
+            bytes[..bytes.len() / 2].to_vec(),
+        ),
+        (jobs_dir.join(".part-000902.parquet.tmp"), bytes.clone()), // complete, valid, but never committed
+        (
+            curves_dir.join(".part-000903.parquet.tmp"),
+            b"half a part".to_vec(),
+        ),
+        (
+            table_dir(&dir, Table::Signals).join("stray.txt"),
+            b"x".to_vec(),
+        ),
+        (
+            dir.join("_manifest").join(".manifest.json.tmp"),
+            b"{\"format\": \"ilc-swe".to_vec(),
+        ),
+    ];
+    for (path, content) in &leftovers {
+        std::fs::write(path, content).unwrap();
+    }
+    // A reader uses only what the manifest lists, before any cleanup.
+    assert_eq!(counts(&dir), committed);
+
+    let (w, report) = open(&dir);
+    assert_eq!(report.resumed_jobs, 12);
+    let removed: BTreeSet<_> = report.recovery.removed.iter().cloned().collect();
+    for (path, _) in &leftovers {
+        assert!(
+            removed.contains(path),
+            "{} not reported removed: {removed:?}",
+            path.display()
+        );
+        assert!(!path.exists(), "{} still there", path.display());
+    }
+    assert!(real_part.exists());
+    drop(w);
+    assert_eq!(counts(&dir), committed);
+}
+
+#[test]
+fn a_part_committed_but_not_yet_renamed_is_rolled_forward() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    for k in 0..9 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.commit().unwrap();
+    drop(w);
+    // Simulate a crash after the manifest commit but before the rename of the new parts.
+    let reader = ResultsReader::open(&dir).unwrap();
+    let mut moved = Vec::new();
+    for table in Table::ALL {
+        for path in reader.part_paths(table) {
+            let tmp = path.with_file_name(format!(
+                ".{}.tmp",
+                path.file_name().unwrap().to_string_lossy()
+            ));
+            std::fs::rename(&path, &tmp).unwrap();
+            moved.push(path);
+        }
+    }
+    assert_eq!(
+        counts(&dir),
+        expected_counts(0..9),
+        "readers find committed parts under their temporary names"
+    );
+    let (w, report) = open(&dir);
+    assert_eq!(report.resumed_jobs, 9);
+    assert_eq!(report.recovery.rolled_forward.len(), moved.len());
+    assert!(moved.iter().all(|p| p.exists()));
+    drop(w);
+    assert_eq!(counts(&dir), expected_counts(0..9));
+}
+
+#[test]
+fn a_failed_commit_keeps_the_previous_commit_and_the_pending_jobs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    for k in 0..5 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.commit().unwrap();
+    for k in 5..10 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    // Part files cannot be created: the curves folder is replaced by a file.
+    let curves_dir = table_dir(&dir, Table::Curves);
+    let saved = tmp.path().join("saved-curves");
+    std::fs::rename(&curves_dir, &saved).unwrap();
+    std::fs::write(&curves_dir, b"not a folder").unwrap();
+    let err = w.commit().unwrap_err();
+    assert!(matches!(err, StoreError::Io { .. }), "{err}");
+    assert_eq!(w.pending_jobs(), 5);
+    std::fs::remove_file(&curves_dir).unwrap();
+    std::fs::rename(&saved, &curves_dir).unwrap();
+    let leftover_tmp: Vec<_> = std::fs::read_dir(table_dir(&dir, Table::Jobs))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(
+        leftover_tmp.is_empty(),
+        "failed commit left {leftover_tmp:?}"
+    );
+    assert_eq!(
+        ResultsReader::open(&dir).unwrap().manifest().committed_jobs,
+        5
+    );
+
+    // The manifest cannot be replaced: its folder is replaced by a file.
+    let mdir = dir.join("_manifest");
+    let saved = tmp.path().join("saved-manifest");
+    std::fs::rename(&mdir, &saved).unwrap();
+    std::fs::write(&mdir, b"not a folder").unwrap();
+    assert!(w.commit().is_err());
+    assert_eq!(w.pending_jobs(), 5);
+    std::fs::remove_file(&mdir).unwrap();
+    std::fs::rename(&saved, &mdir).unwrap();
+
+    // Once the disk is usable again, the retry commits everything.
+    let c = w.commit().unwrap();
+    assert_eq!((c.jobs, c.committed_jobs), (5, 10));
+    drop(w);
+    assert_eq!(counts(&dir), expected_counts(0..10));
+    let (_w, report) = open(&dir);
+    assert_eq!(report.resumed_jobs, 10);
+    assert!(
+        report.recovery.removed.is_empty(),
+        "{:?}",
+        report.recovery.removed
+    );
+}
+
+#[test]
+fn a_damaged_committed_part_is_reported_with_its_path() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    for k in 0..6 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.commit().unwrap();
+    drop(w);
+    let part = ResultsReader::open(&dir).unwrap().part_paths(Table::Jobs)[0].clone();
+    let bytes = std::fs::read(&part).unwrap();
+    std::fs::write(&part, &bytes[..bytes.len() - 10]).unwrap();
+    let err =
+        ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, small_options()).unwrap_err();
+    assert!(
+        matches!(err, StoreError::CommittedPartDamaged { .. }),
+        "{err}"
+    );
+    let msg = err.to_string();
+    assert!(
+        msg.contains(&part.display().to_string()) && msg.contains("--fresh"),
+        "{msg}"
+    );
+    // The reader reports an error too, rather than returning partial data or panicking.
+    let read: Result<Vec<_>, _> = ResultsReader::open(&dir).unwrap().jobs().collect();
+    assert!(read.is_err());
+    // A damaged manifest is a typed error naming it.
+    std::fs::write(manifest_path(&dir), b"{ not json").unwrap();
+    let err =
+        ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, small_options()).unwrap_err();
+    assert!(matches!(err, StoreError::CorruptManifest { .. }), "{err}");
+    // ... which --fresh may replace, because the folder is still recognisably ours.
+    let (_w, report) =
+        ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Fresh, small_options()).unwrap();
+    assert_eq!(report.resumed_jobs, 0);
+    assert!(!part.exists());
+}
