@@ -443,6 +443,42 @@ fn eval_bool(e: &Bool, vals: &[f64]) -> bool {
     }
 }
 
+impl Constraint {
+    /// Indices (into the `vars` given to [`Constraint::parse`]) of the variables it uses.
+    pub fn vars_used(&self) -> Vec<usize> {
+        fn num(e: &Num, out: &mut Vec<usize>) {
+            match e {
+                Num::Const(_) => {}
+                Num::Var(i) => out.push(*i),
+                Num::Neg(a) => num(a, out),
+                Num::Bin(_, a, b) => {
+                    num(a, out);
+                    num(b, out);
+                }
+                Num::Call(_, args) => args.iter().for_each(|a| num(a, out)),
+            }
+        }
+        fn boolean(e: &Bool, out: &mut Vec<usize>) {
+            match e {
+                Bool::Cmp(_, a, b) => {
+                    num(a, out);
+                    num(b, out);
+                }
+                Bool::And(a, b) | Bool::Or(a, b) => {
+                    boolean(a, out);
+                    boolean(b, out);
+                }
+                Bool::Not(a) => boolean(a, out),
+            }
+        }
+        let mut out = Vec::new();
+        boolean(&self.expr, &mut out);
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -489,41 +525,5 @@ mod tests {
         assert!(Constraint::parse("lp1 < 1 )", V).is_err());
         assert!(Constraint::parse("lp1 # 1", V).is_err());
         assert!(Constraint::parse("", V).is_err());
-    }
-}
-
-impl Constraint {
-    /// Indices (into the `vars` given to [`Constraint::parse`]) of the variables it uses.
-    pub fn vars_used(&self) -> Vec<usize> {
-        fn num(e: &Num, out: &mut Vec<usize>) {
-            match e {
-                Num::Const(_) => {}
-                Num::Var(i) => out.push(*i),
-                Num::Neg(a) => num(a, out),
-                Num::Bin(_, a, b) => {
-                    num(a, out);
-                    num(b, out);
-                }
-                Num::Call(_, args) => args.iter().for_each(|a| num(a, out)),
-            }
-        }
-        fn boolean(e: &Bool, out: &mut Vec<usize>) {
-            match e {
-                Bool::Cmp(_, a, b) => {
-                    num(a, out);
-                    num(b, out);
-                }
-                Bool::And(a, b) | Bool::Or(a, b) => {
-                    boolean(a, out);
-                    boolean(b, out);
-                }
-                Bool::Not(a) => boolean(a, out),
-            }
-        }
-        let mut out = Vec::new();
-        boolean(&self.expr, &mut out);
-        out.sort_unstable();
-        out.dedup();
-        out
     }
 }

@@ -14,9 +14,9 @@ pub(crate) struct Loaded {
 /// Reads a CSV file: comma-separated numbers, one row per sample; an optional first line of
 /// column names (a column named `t` or `time` is the time column, checked against the grid
 /// and not an output); blank lines and lines starting with `#` are skipped.
-pub(crate) fn load_csv(path: &Path) -> Result<Loaded, String> {
+pub(crate) fn load_csv(path: &Path, shown: &str) -> Result<Loaded, String> {
     let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        .map_err(|e| format!("cannot read {shown}: {}", io_words(&e)))?;
     let mut header: Option<Vec<String>> = None;
     let mut rows: Vec<Vec<f64>> = Vec::new();
     for (lineno, line) in text.lines().enumerate() {
@@ -32,7 +32,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Loaded, String> {
                     if v.len() != first.len() {
                         return Err(format!(
                             "{} line {}: {} columns, earlier rows have {}",
-                            path.display(),
+                            shown,
                             lineno + 1,
                             v.len(),
                             first.len()
@@ -42,7 +42,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Loaded, String> {
                 if let Some((j, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
                     return Err(format!(
                         "{} line {} column {}: {x} is not a finite number",
-                        path.display(),
+                        shown,
                         lineno + 1,
                         j + 1
                     ));
@@ -64,7 +64,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Loaded, String> {
                     .unwrap_or(0);
                 return Err(format!(
                     "{} line {} column {}: `{}` is not a number",
-                    path.display(),
+                    shown,
                     lineno + 1,
                     bad + 1,
                     cells[bad]
@@ -73,14 +73,14 @@ pub(crate) fn load_csv(path: &Path) -> Result<Loaded, String> {
         }
     }
     if rows.is_empty() {
-        return Err(format!("{} has no data rows", path.display()));
+        return Err(format!("{} has no data rows", shown));
     }
     let ncols = rows[0].len();
     if let Some(h) = &header {
         if h.len() != ncols {
             return Err(format!(
                 "{}: the header names {} columns but the rows have {}",
-                path.display(),
+                shown,
                 h.len(),
                 ncols
             ));
@@ -100,20 +100,28 @@ pub(crate) fn load_csv(path: &Path) -> Result<Loaded, String> {
         }
     }
     if columns.is_empty() {
-        return Err(format!(
-            "{} has a time column but no output column",
-            path.display()
-        ));
+        return Err(format!("{} has a time column but no output column", shown));
     }
     Ok(Loaded { time, columns })
 }
 
+/// An I/O error in words without the OS error number (stable across platforms).
+fn io_words(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::NotFound => {
+            "no such file (paths are relative to the study file)".to_owned()
+        }
+        std::io::ErrorKind::PermissionDenied => "permission denied".to_owned(),
+        _ => e.to_string(),
+    }
+}
+
 /// Reads a .npy file of f64 (or f32) values: shape (N,) for one output or (N, m) for m.
-pub(crate) fn load_npy(path: &Path) -> Result<Loaded, String> {
+pub(crate) fn load_npy(path: &Path, shown: &str) -> Result<Loaded, String> {
     use ndarray::{Array1, Array2};
     use ndarray_npy::ReadNpyExt;
     let open =
-        || std::fs::File::open(path).map_err(|e| format!("cannot read {}: {e}", path.display()));
+        || std::fs::File::open(path).map_err(|e| format!("cannot read {shown}: {}", io_words(&e)));
     let columns: Vec<Vec<f64>> = if let Ok(a) = Array2::<f64>::read_npy(open()?) {
         a.columns().into_iter().map(|c| c.to_vec()).collect()
     } else if let Ok(a) = Array1::<f64>::read_npy(open()?) {
@@ -129,19 +137,19 @@ pub(crate) fn load_npy(path: &Path) -> Result<Loaded, String> {
             Err(e) => {
                 return Err(format!(
                     "{} is not a 1-D or 2-D .npy array of float64/float32 ({e})",
-                    path.display()
+                    shown
                 ))
             }
         }
     };
     if columns.is_empty() || columns[0].is_empty() {
-        return Err(format!("{} holds no samples", path.display()));
+        return Err(format!("{} holds no samples", shown));
     }
     for (j, c) in columns.iter().enumerate() {
         if let Some((i, v)) = c.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(format!(
                 "{}: sample {i} of column {j} is {v}, not a finite number",
-                path.display()
+                shown
             ));
         }
     }
@@ -166,7 +174,7 @@ mod tests {
         writeln!(f, "0, 1, 2").unwrap();
         writeln!(f, "0.5, 3, 4").unwrap();
         drop(f);
-        let l = load_csv(&p).unwrap();
+        let l = load_csv(&p, "x.csv").unwrap();
         assert_eq!(l.time, Some(vec![0.0, 0.5]));
         assert_eq!(l.columns, vec![vec![1.0, 3.0], vec![2.0, 4.0]]);
     }
@@ -176,11 +184,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("bad.csv");
         std::fs::write(&p, "1,2\n3,x\n").unwrap();
-        let e = load_csv(&p).unwrap_err();
+        let e = load_csv(&p, "x.csv").unwrap_err();
         assert!(e.contains("line 2 column 2"), "{e}");
         std::fs::write(&p, "1,2\n3\n").unwrap();
-        assert!(load_csv(&p).unwrap_err().contains("1 columns"));
-        assert!(load_csv(&dir.path().join("missing.csv"))
+        assert!(load_csv(&p, "x.csv").unwrap_err().contains("1 columns"));
+        assert!(load_csv(&dir.path().join("missing.csv"), "missing.csv")
             .unwrap_err()
             .contains("cannot read"));
     }
@@ -194,13 +202,13 @@ mod tests {
         array![[1.0f64, 2.0], [3.0, 4.0], [5.0, 6.0]]
             .write_npy(std::fs::File::create(&p).unwrap())
             .unwrap();
-        let l = load_npy(&p).unwrap();
+        let l = load_npy(&p, "a.npy").unwrap();
         assert_eq!(l.columns, vec![vec![1.0, 3.0, 5.0], vec![2.0, 4.0, 6.0]]);
         Array1::from(vec![1.0f32, 2.0])
             .write_npy(std::fs::File::create(&p).unwrap())
             .unwrap();
-        assert_eq!(load_npy(&p).unwrap().columns, vec![vec![1.0, 2.0]]);
+        assert_eq!(load_npy(&p, "a.npy").unwrap().columns, vec![vec![1.0, 2.0]]);
         std::fs::write(&p, b"not numpy").unwrap();
-        assert!(load_npy(&p).is_err());
+        assert!(load_npy(&p, "a.npy").is_err());
     }
 }

@@ -393,7 +393,7 @@ pub(crate) fn resolve_grid(
                         return None;
                     }
                     let steps = ((stop - start) / step + 1e-9).floor();
-                    if !(steps < MAX_GRID_POINTS as f64) {
+                    if steps.is_nan() || steps >= MAX_GRID_POINTS as f64 {
                         errs.push(Diagnostic::at(
                             &gpath,
                             format!("range has more than {MAX_GRID_POINTS} points"),
@@ -420,7 +420,7 @@ pub(crate) fn resolve_grid(
                         return None;
                     }
                     let (low, high) = (args[0], args[1]);
-                    if !(low < high) {
+                    if low >= high {
                         errs.push(Diagnostic::at(
                             &gpath,
                             format!("{name} needs low < high, got [{low}, {high}]"),

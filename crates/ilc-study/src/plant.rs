@@ -417,6 +417,7 @@ mod tests {
     use super::*;
 
     /// Evaluates C (sI - A)^-1 B + D at a real s by solving with Gaussian elimination.
+    #[allow(clippy::needless_range_loop)]
     fn eval_tf(ss: &StateSpace, s: f64) -> f64 {
         let n = ss.states();
         let mut m = vec![vec![0.0; n + 1]; n];

@@ -162,7 +162,7 @@ fn sine(s: &SineTerm, t: f64) -> f64 {
 pub(crate) fn check_time_column(source: &str, t: &[f64], dt: f64) -> Result<(), SampleError> {
     for (row, &found) in t.iter().enumerate() {
         let expected = row as f64 * dt;
-        if !((found - expected).abs() <= 1e-3 * dt) {
+        if found.is_nan() || (found - expected).abs() > 1e-3 * dt {
             return Err(SampleError::TimeColumn {
                 source_file: source.to_owned(),
                 row,

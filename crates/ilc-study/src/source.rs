@@ -120,34 +120,46 @@ impl SourceMap {
         }
     }
 
-    /// The deepest field path whose key or value span contains `offset`.
+    /// The deepest field path whose own key or value span contains `offset` (searched over
+    /// the whole tree: a table opened by a `[header]` does not span its body).
     pub fn path_at(&self, offset: usize) -> FieldPath {
-        let mut path = FieldPath::root();
-        let mut node = &self.root;
-        loop {
-            let next = match node {
-                Node::Table(entries) => entries
-                    .iter()
-                    .filter(|e| contains(&e.key_span, offset) || contains(&e.value_span, offset))
-                    // innermost/latest wins when array-of-tables headers overlap
-                    .last()
-                    .map(|e| (Segment::Key(e.key.clone()), &e.node)),
-                Node::Array(items) => items
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, (span, _))| contains(span, offset))
-                    .last()
-                    .map(|(i, (_, n))| (Segment::Index(i), n)),
-                Node::Leaf => None,
-            };
-            match next {
-                Some((seg, n)) => {
-                    path.0.push(seg);
-                    node = n;
+        fn walk(
+            node: &Node,
+            offset: usize,
+            path: &mut Vec<Segment>,
+            best: &mut Option<Vec<Segment>>,
+        ) {
+            match node {
+                Node::Table(entries) => {
+                    for e in entries {
+                        path.push(Segment::Key(e.key.clone()));
+                        if (contains(&e.key_span, offset) || contains(&e.value_span, offset))
+                            && best.as_ref().is_none_or(|b| path.len() >= b.len())
+                        {
+                            *best = Some(path.clone());
+                        }
+                        walk(&e.node, offset, path, best);
+                        path.pop();
+                    }
                 }
-                None => return path,
+                Node::Array(items) => {
+                    for (i, (span, n)) in items.iter().enumerate() {
+                        path.push(Segment::Index(i));
+                        if contains(span, offset)
+                            && best.as_ref().is_none_or(|b| path.len() >= b.len())
+                        {
+                            *best = Some(path.clone());
+                        }
+                        walk(n, offset, path, best);
+                        path.pop();
+                    }
+                }
+                Node::Leaf => {}
             }
         }
+        let mut best = None;
+        walk(&self.root, offset, &mut Vec::new(), &mut best);
+        FieldPath(best.unwrap_or_default())
     }
 }
 

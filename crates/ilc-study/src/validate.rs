@@ -278,7 +278,8 @@ fn state_space(
             &at.key(na),
             format!("{na} must be square (n x n), got {} x {}", a.rows, a.cols),
         );
-        ok = false;
+        // the other shapes are judged against n, which is unknown now
+        return None;
     }
     if b.rows != n {
         v.err(
@@ -742,7 +743,7 @@ fn resolve_plant(
                                 v.err(
                                     &len_path,
                                     format!(
-                                        "horizon {t} s is not a whole number of steps of dt = {d} s ({} steps); choose T as a multiple of dt, or give samples = N instead",
+                                        "horizon {t} s is not a whole number of steps of dt = {d} s ({:.4} steps); choose T as a multiple of dt, or give samples = N instead",
                                         t / d
                                     ),
                                 );
@@ -1057,7 +1058,7 @@ fn resolve_reference(
                 .collect();
             let vals: Vec<f64> = vals.into_iter().collect::<Option<Vec<_>>>()?;
             for (j, w) in bp.windows(2).enumerate() {
-                if !(w[1] > w[0]) {
+                if w[1] <= w[0] {
                     v.err(
                         &rp.key("breakpoints").index(j + 1),
                         format!(
@@ -1116,9 +1117,9 @@ fn resolve_reference(
             };
             let full: PathBuf = v.base_dir.join(p);
             let loaded = if kind == K::Csv {
-                crate::data::load_csv(&full)
+                crate::data::load_csv(&full, p)
             } else {
-                crate::data::load_npy(&full)
+                crate::data::load_npy(&full, p)
             };
             match loaded {
                 Ok(l) => Signal::Data {

@@ -1,0 +1,386 @@
+//! Snapshot tests of the messages for bad study files: each case changes a valid study in
+//! one way and records the exact text a user would see.
+
+use std::path::Path;
+
+use ilc_study::{Shard, ShardSpec, Study};
+
+const BASE: &str = r#"[study]
+name = "base"
+
+[sampling]
+dt = 0.01
+horizon = 2.0
+
+[[plants]]
+name = "regular"
+kind = "continuous"
+A = [[-2, 3], [0, 1]]
+B = [[1], [0]]
+C = [[2, 0]]
+D = [[1]]
+
+[[references]]
+name = "sine"
+kind = "sine"
+amplitude = 1
+frequency = "5 rad/s"
+
+[[laws]]
+law = "fast"
+gains = { lp1 = 0.3, ld1 = 0.1, lp2 = 0.2, ld2 = 0.1 }
+
+[run]
+max_trials = 20
+"#;
+
+/// Loads `text` as `bad.toml` with data files resolved in `dir`, expecting failure.
+fn error_in(text: &str, dir: &Path) -> String {
+    match Study::from_toml(text, Path::new("bad.toml"), dir) {
+        Ok(s) => panic!(
+            "study unexpectedly valid ({} jobs):\n{text}",
+            s.job_count().unwrap_or(0)
+        ),
+        Err(e) => e.to_string(),
+    }
+}
+
+fn error(text: &str) -> String {
+    error_in(text, Path::new("."))
+}
+
+fn replace(from: &str, to: &str) -> String {
+    assert!(BASE.contains(from), "{from:?} not in base");
+    BASE.replacen(from, to, 1)
+}
+
+#[test]
+fn base_study_is_valid() {
+    let s = Study::from_toml(BASE, Path::new("base.toml"), Path::new(".")).unwrap();
+    assert_eq!(s.job_count().unwrap(), 1);
+}
+
+#[test]
+fn toml_syntax_error() {
+    insta::assert_snapshot!(error(&replace("name = \"base\"", "name = \"base")));
+}
+
+#[test]
+fn wrong_type() {
+    insta::assert_snapshot!(error(&replace(
+        "max_trials = 20",
+        "max_trials = \"twenty\""
+    )));
+}
+
+#[test]
+fn unknown_key_suggests_the_closest() {
+    insta::assert_snapshot!(error(&replace(
+        "max_trials = 20",
+        "max_trials = 20\ntolerence = 1e-6"
+    )));
+}
+
+#[test]
+fn unknown_key_in_a_plant() {
+    insta::assert_snapshot!(error(&replace("D = [[1]]", "D = [[1]]\nx_0 = [0, 0]")));
+}
+
+#[test]
+fn unknown_gain_name() {
+    insta::assert_snapshot!(error(&replace("ld2 = 0.1 }", "ldd2 = 0.1 }")));
+}
+
+#[test]
+fn unknown_law() {
+    insta::assert_snapshot!(error(&replace("law = \"fast\"", "law = \"fats\"")));
+}
+
+#[test]
+fn empty_grid() {
+    insta::assert_snapshot!(error(&replace("lp1 = 0.3", "lp1 = []")));
+}
+
+#[test]
+fn linspace_with_two_values() {
+    insta::assert_snapshot!(error(&replace("lp1 = 0.3", "lp1 = { linspace = [0, 1] }")));
+}
+
+#[test]
+fn count_not_positive() {
+    insta::assert_snapshot!(error(&replace(
+        "lp1 = 0.3",
+        "lp1 = { linspace = [0, 1, 0] }"
+    )));
+}
+
+#[test]
+fn dt_not_positive() {
+    insta::assert_snapshot!(error(&replace("dt = 0.01", "dt = 0")));
+}
+
+#[test]
+fn horizon_not_whole_steps() {
+    insta::assert_snapshot!(error(&replace("horizon = 2.0", "horizon = 2.005")));
+}
+
+#[test]
+fn horizon_and_samples_both() {
+    insta::assert_snapshot!(error(&replace(
+        "horizon = 2.0",
+        "horizon = 2.0\nsamples = 201"
+    )));
+}
+
+#[test]
+fn non_square_a() {
+    insta::assert_snapshot!(error(&replace(
+        "A = [[-2, 3], [0, 1]]",
+        "A = [[-2, 3], [0, 1], [1, 1]]"
+    )));
+}
+
+#[test]
+fn ragged_matrix_row() {
+    insta::assert_snapshot!(error(&replace(
+        "A = [[-2, 3], [0, 1]]",
+        "A = [[-2, 3], [0]]"
+    )));
+}
+
+#[test]
+fn shape_mismatch_b() {
+    insta::assert_snapshot!(error(&replace("B = [[1], [0]]", "B = [[1], [0], [2]]")));
+}
+
+#[test]
+fn shape_mismatch_c_and_d() {
+    insta::assert_snapshot!(error(&replace(
+        "C = [[2, 0]]\nD = [[1]]",
+        "C = [[2, 0, 1]]\nD = [[1, 0]]"
+    )));
+}
+
+#[test]
+fn nan_gain() {
+    insta::assert_snapshot!(error(&replace("lp1 = 0.3", "lp1 = nan")));
+}
+
+#[test]
+fn inf_gain_in_a_list() {
+    insta::assert_snapshot!(error(&replace("lp1 = 0.3", "lp1 = [0.1, inf]")));
+}
+
+#[test]
+fn missing_csv() {
+    let text = replace(
+        "kind = \"sine\"\namplitude = 1\nfrequency = \"5 rad/s\"",
+        "kind = \"csv\"\npath = \"data/missing.csv\"",
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn csv_of_the_wrong_length() {
+    let dir = tempfile::tempdir().unwrap();
+    let rows: String = (0..150)
+        .map(|i| format!("{}\n", (i as f64 * 0.01).sin()))
+        .collect();
+    std::fs::write(dir.path().join("yd.csv"), rows).unwrap();
+    let text = replace(
+        "kind = \"sine\"\namplitude = 1\nfrequency = \"5 rad/s\"",
+        "kind = \"csv\"\npath = \"yd.csv\"",
+    );
+    insta::assert_snapshot!(error_in(&text, dir.path()));
+}
+
+#[test]
+fn csv_time_column_off_grid() {
+    let dir = tempfile::tempdir().unwrap();
+    let rows: String = std::iter::once("t,y\n".to_owned())
+        .chain((0..201).map(|i| format!("{},{}\n", i as f64 * 0.011, 0.0)))
+        .collect();
+    std::fs::write(dir.path().join("yd.csv"), rows).unwrap();
+    let text = replace(
+        "kind = \"sine\"\namplitude = 1\nfrequency = \"5 rad/s\"",
+        "kind = \"csv\"\npath = \"yd.csv\"",
+    );
+    insta::assert_snapshot!(error_in(&text, dir.path()));
+}
+
+#[test]
+fn duplicate_plant_names() {
+    let text = replace(
+        "[[references]]",
+        "[[plants]]\nname = \"regular\"\nkind = \"transfer-function\"\nnum = [1]\nden = [1, 1]\n\n[[references]]",
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn logspace_with_a_non_positive_bound() {
+    insta::assert_snapshot!(error(&replace(
+        "lp1 = 0.3",
+        "lp1 = { logspace = [0, 1, 5] }"
+    )));
+}
+
+#[test]
+fn random_draw_without_a_seed() {
+    insta::assert_snapshot!(error(&replace(
+        "lp1 = 0.3",
+        "lp1 = { uniform = [0, 1], n = 10 }"
+    )));
+}
+
+#[test]
+fn reference_output_the_plant_lacks() {
+    insta::assert_snapshot!(error(&replace(
+        "amplitude = 1",
+        "amplitude = 1\noutput = 1"
+    )));
+}
+
+#[test]
+fn zipped_gains_of_unequal_length() {
+    let text = replace(
+        "gains = { lp1 = 0.3, ld1 = 0.1, lp2 = 0.2, ld2 = 0.1 }",
+        "zip = [[\"lp1\", \"ld1\"]]\ngains = { lp1 = [0.1, 0.2, 0.3], ld1 = [0.1, 0.2], lp2 = 0.2, ld2 = 0.1 }",
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn constraint_with_an_unknown_name() {
+    let text = replace(
+        "law = \"fast\"",
+        "law = \"fast\"\nconstraints = [\"lp2 <= lp3\"]",
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn constraints_that_drop_every_point() {
+    let text = replace(
+        "law = \"fast\"",
+        "law = \"fast\"\nconstraints = [\"lp2 > lp1\"]",
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn gain_the_law_does_not_take() {
+    let text = replace("law = \"fast\"", "law = \"p-type\"");
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn missing_gain() {
+    insta::assert_snapshot!(error(&replace(", ld2 = 0.1 }", " }")));
+}
+
+#[test]
+fn frequency_without_unit() {
+    insta::assert_snapshot!(error(&replace("frequency = \"5 rad/s\"", "frequency = 5")));
+}
+
+#[test]
+fn unknown_unit() {
+    insta::assert_snapshot!(error(&replace("amplitude = 1", "amplitude = \"30 degs\"")));
+}
+
+#[test]
+fn piecewise_values_count() {
+    let text = replace(
+        "kind = \"sine\"\namplitude = 1\nfrequency = \"5 rad/s\"",
+        "kind = \"piecewise-constant\"\nbreakpoints = [0.4, 0.8]\nvalues = [0, 1]",
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn signals_without_trials() {
+    insta::assert_snapshot!(error(&format!("{BASE}\n[output]\nrecord = \"signals\"\n")));
+}
+
+#[test]
+fn signal_trial_beyond_max_trials() {
+    insta::assert_snapshot!(error(&format!(
+        "{BASE}\n[output]\nrecord = \"signals\"\nsignal_trials = [1, 25]\n"
+    )));
+}
+
+#[test]
+fn replicates_without_perturbation() {
+    insta::assert_snapshot!(error(&format!("{BASE}\n[perturbation]\nreplicates = 5\n")));
+}
+
+#[test]
+fn perturbation_without_seed() {
+    insta::assert_snapshot!(error(&format!(
+        "{BASE}\n[perturbation]\nnoise_sigma = 0.01\n"
+    )));
+}
+
+#[test]
+fn scalar_gains_on_a_non_square_plant() {
+    insta::assert_snapshot!(error(&replace(
+        "B = [[1], [0]]\nC = [[2, 0]]\nD = [[1]]",
+        "B = [[1, 0], [0, 1]]\nC = [[2, 0]]\nD = [[1, 0]]"
+    )));
+}
+
+#[test]
+fn continuous_keys_on_a_discrete_plant() {
+    insta::assert_snapshot!(error(&replace(
+        "kind = \"continuous\"",
+        "kind = \"discrete\"\ndt = 0.01"
+    )));
+}
+
+#[test]
+fn improper_transfer_function() {
+    let text = replace(
+        "kind = \"continuous\"\nA = [[-2, 3], [0, 1]]\nB = [[1], [0]]\nC = [[2, 0]]\nD = [[1]]",
+        "kind = \"transfer-function\"\nnum = [1, 0, 0]\nden = [1, 1]",
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn missing_study_name_and_no_laws() {
+    let text = BASE.replacen("[study]\nname = \"base\"\n", "", 1).replacen(
+        "[[laws]]\nlaw = \"fast\"\ngains = { lp1 = 0.3, ld1 = 0.1, lp2 = 0.2, ld2 = 0.1 }\n",
+        "",
+        1,
+    );
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn overlapping_law_entries() {
+    let text = format!("{BASE}\n[[laws]]\nlaw = \"fast\"\ngains = {{ lp1 = [0.3, 0.4], ld1 = 0.1, lp2 = 0.2, ld2 = 0.1 }}\n");
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn several_errors_are_all_reported_in_file_order() {
+    let text = replace("dt = 0.01", "dt = -1").replacen("max_trials = 20", "max_trials = 0", 1);
+    let text = text.replacen("lp1 = 0.3", "lp1 = { range = [0, 1, -0.1] }", 1);
+    insta::assert_snapshot!(error(&text));
+}
+
+#[test]
+fn shard_index_not_below_count() {
+    insta::assert_snapshot!("5/4".parse::<ShardSpec>().unwrap_err().to_string());
+}
+
+#[test]
+fn shard_zero_of_zero() {
+    insta::assert_snapshot!("0/0".parse::<ShardSpec>().unwrap_err().to_string());
+}
+
+#[test]
+fn shard_auto_outside_slurm() {
+    insta::assert_snapshot!(Shard::from_slurm(|_| None).unwrap_err().to_string());
+}
