@@ -1,0 +1,420 @@
+//! The executor: pulls jobs from the planner's lazy stream in bounded chunks, groups the jobs
+//! of a chunk that share an operator into batches, runs the batches on a rayon pool (one
+//! level of parallelism: sequential `Par::Seq` GEMMs inside a batch), and hands the results
+//! to the caller's event handler in plan order through a bounded channel.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::sync_channel;
+use std::sync::Arc;
+use std::time::Instant;
+
+use faer::{Mat, Par};
+use ilc_core::{run_batch, JobInput, JobOutcome, NormalisedLaw, Operator, Termination};
+use ilc_study::{Job, Kernel, Record, Study};
+use rayon::prelude::*;
+
+use crate::cache::{OperatorCache, OperatorKey};
+use crate::convert::{self, ConvertError};
+
+/// Options of a run (none of them changes any number in the results).
+#[derive(Debug, Clone)]
+pub struct EngineOptions {
+    /// Worker threads (0: all cores).
+    pub threads: usize,
+    /// Largest number of jobs advanced together (columns of one GEMM).
+    pub batch_jobs: usize,
+    /// Jobs pulled from the plan per chunk (bounds memory and the latency of a stop request).
+    pub chunk_jobs: usize,
+    /// Memory cap of the operator cache in bytes.
+    pub operator_cache_bytes: usize,
+}
+
+impl Default for EngineOptions {
+    fn default() -> Self {
+        Self {
+            threads: 0,
+            batch_jobs: 64,
+            chunk_jobs: 4096,
+            operator_cache_bytes: 512 << 20,
+        }
+    }
+}
+
+/// Why the executor could not run at all.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// The thread pool could not be created.
+    #[error("cannot start {threads} worker threads: {message}")]
+    ThreadPool {
+        /// Requested threads.
+        threads: usize,
+        /// The reason.
+        message: String,
+    },
+    /// The study forces a kernel this build does not provide.
+    #[error(
+        "study sets kernel = \"{0}\", which this build does not provide; use \"auto\" or \"dense\""
+    )]
+    KernelUnavailable(&'static str),
+}
+
+/// One finished job: the planned job and what ilc-core found.
+#[derive(Debug, Clone)]
+pub struct JobResult {
+    /// The planned job.
+    pub job: Job,
+    /// The outcome (for a job that could not run: a rejected outcome with the reason).
+    pub outcome: JobOutcome,
+    /// Why the job could not run, in words (`None` when it ran).
+    pub error: Option<String>,
+    /// This job's share of its batch's wall time, in microseconds.
+    pub wall_us: u64,
+}
+
+/// What the executor reports while it runs; the progress display and the results sink both
+/// consume these.
+#[derive(Debug)]
+pub enum Event {
+    /// A job finished (in plan order within its chunk; chunks in plan order).
+    JobDone(Box<JobResult>),
+    /// A chunk of jobs finished; every job of it has been reported.
+    ChunkDone {
+        /// Jobs in the chunk.
+        jobs: usize,
+        /// Batches the chunk ran.
+        batches: usize,
+    },
+}
+
+/// Totals of a run.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RunStats {
+    /// Jobs run and reported.
+    pub jobs: u64,
+    /// Jobs skipped because the caller said they were done.
+    pub skipped: u64,
+    /// Operators built (cache misses).
+    pub operators_built: u64,
+    /// True when the run stopped early because the stop flag was raised.
+    pub stopped: bool,
+}
+
+/// The executor of one study.
+pub struct Executor<'s> {
+    study: &'s Study,
+    options: EngineOptions,
+    pool: rayon::ThreadPool,
+    cache: OperatorCache,
+}
+
+struct Prepared {
+    job: Job,
+    law: Result<NormalisedLaw, ConvertError>,
+    key: Option<OperatorKey>,
+}
+
+impl<'s> Executor<'s> {
+    /// An executor for `study` (the jobs run later may be any subset of its plan).
+    pub fn new(study: &'s Study, options: EngineOptions) -> Result<Self, EngineError> {
+        match study.kernel {
+            Kernel::Auto | Kernel::Dense => {}
+            Kernel::StateSpace => return Err(EngineError::KernelUnavailable("state-space")),
+            Kernel::Fft => return Err(EngineError::KernelUnavailable("fft")),
+        }
+        let threads = if options.threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            options.threads
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("ilc-worker-{i}"))
+            .build()
+            .map_err(|e| EngineError::ThreadPool {
+                threads,
+                message: e.to_string(),
+            })?;
+        Ok(Self {
+            study,
+            cache: OperatorCache::new(options.operator_cache_bytes),
+            options: EngineOptions {
+                threads,
+                batch_jobs: options.batch_jobs.max(1),
+                chunk_jobs: options.chunk_jobs.max(1),
+                ..options
+            },
+            pool,
+        })
+    }
+
+    /// Worker threads in use.
+    pub fn threads(&self) -> usize {
+        self.options.threads
+    }
+
+    /// Runs `jobs` (skipping those `done` says are done) and calls `on_event` for every
+    /// result, in plan order. Stops taking new chunks when `stop` is raised; the chunk in
+    /// flight is finished and reported. An error from `on_event` stops the run and is
+    /// returned.
+    pub fn run<I, F, E>(
+        &self,
+        jobs: I,
+        done: impl Fn(&Job) -> bool + Send,
+        stop: &AtomicBool,
+        mut on_event: F,
+    ) -> Result<RunStats, E>
+    where
+        I: Iterator<Item = Job> + Send,
+        F: FnMut(Event) -> Result<(), E>,
+    {
+        let mut stats = RunStats::default();
+        let mut skipped = 0u64;
+        let result = std::thread::scope(|scope| {
+            let (tx, rx) = sync_channel::<(Vec<JobResult>, usize)>(2);
+            let producer = scope.spawn(move || {
+                let mut jobs = jobs;
+                let mut skipped = 0u64;
+                loop {
+                    if stop.load(Ordering::SeqCst) {
+                        return (skipped, true);
+                    }
+                    let mut chunk = Vec::with_capacity(self.options.chunk_jobs);
+                    for job in jobs.by_ref() {
+                        if done(&job) {
+                            skipped += 1;
+                            continue;
+                        }
+                        chunk.push(job);
+                        if chunk.len() == self.options.chunk_jobs {
+                            break;
+                        }
+                    }
+                    if chunk.is_empty() {
+                        return (skipped, false);
+                    }
+                    let out = self.run_chunk(chunk);
+                    if tx.send(out).is_err() {
+                        return (skipped, true);
+                    }
+                }
+            });
+            let mut outcome = Ok(());
+            for (results, batches) in rx.iter() {
+                let n = results.len();
+                for r in results {
+                    if let Err(e) = on_event(Event::JobDone(Box::new(r))) {
+                        outcome = Err(e);
+                        break;
+                    }
+                }
+                if outcome.is_err() {
+                    break;
+                }
+                stats.jobs += n as u64;
+                if let Err(e) = on_event(Event::ChunkDone { jobs: n, batches }) {
+                    outcome = Err(e);
+                    break;
+                }
+            }
+            drop(rx);
+            let (s, stopped) = producer.join().unwrap_or((0, true));
+            skipped = s;
+            stats.stopped = stopped || outcome.is_err();
+            outcome
+        });
+        stats.skipped = skipped;
+        stats.operators_built = self.cache.built();
+        result.map(|()| stats)
+    }
+
+    /// Runs one chunk; returns its results in plan order and the number of batches.
+    fn run_chunk(&self, chunk: Vec<Job>) -> (Vec<JobResult>, usize) {
+        // Group by operator, keeping first-appearance order so batches are deterministic.
+        let mut groups: Vec<Vec<Prepared>> = Vec::new();
+        let mut index: HashMap<OperatorKey, usize> = HashMap::new();
+        let mut rejected = Vec::new();
+        for job in chunk {
+            let p = self.prepare(job);
+            match &p.key {
+                Some(k) => {
+                    let g = *index.entry(k.clone()).or_insert_with(|| {
+                        groups.push(Vec::new());
+                        groups.len() - 1
+                    });
+                    groups[g].push(p);
+                }
+                None => rejected.push(p),
+            }
+        }
+        let batch = self.options.batch_jobs;
+        let mut batches: Vec<Vec<Prepared>> = Vec::new();
+        for g in groups {
+            let mut it = g.into_iter().peekable();
+            while it.peek().is_some() {
+                batches.push(it.by_ref().take(batch).collect());
+            }
+        }
+        let n_batches = batches.len();
+        let study = self.study;
+        let mut results: Vec<JobResult> = self.pool.install(|| {
+            batches
+                .into_par_iter()
+                .flat_map_iter(|b| self.run_batch(study, b))
+                .collect()
+        });
+        results.extend(rejected.into_iter().map(|p| {
+            let msg = p.law.err().map(|e| e.to_string()).unwrap_or_default();
+            failed(p.job, Termination::InvalidInput(core_error(&msg)), msg)
+        }));
+        results.sort_by_key(|r| r.job.index);
+        (results, n_batches)
+    }
+
+    fn prepare(&self, job: Job) -> Prepared {
+        let ss = job.plant.model.state_space();
+        let (m, r) = (ss.outputs(), ss.inputs());
+        let law = convert::normalised_law(&job, m, r);
+        let key = law.as_ref().ok().map(|law| OperatorKey {
+            plant_index: job.plant.plant_index,
+            point_index: job.plant.point_index,
+            dt_bits: job.sampling.dt.to_bits(),
+            n_samples: job.sampling.n_samples,
+            lead: match job.run.lead {
+                ilc_study::Lead::Auto => None,
+                ilc_study::Lead::Samples(n) => Some(n),
+            },
+            k2_bits: (0..law.k2.ncols())
+                .flat_map(|j| (0..law.k2.nrows()).map(move |i| (i, j)))
+                .map(|(i, j)| (law.k2[(i, j)] + 0.0).to_bits())
+                .collect(),
+        });
+        Prepared { job, law, key }
+    }
+
+    fn run_batch(&self, study: &Study, batch: Vec<Prepared>) -> Vec<JobResult> {
+        let start = Instant::now();
+        let first = &batch[0];
+        let key = first
+            .key
+            .clone()
+            .expect("batched jobs have an operator key");
+        let k2 = first
+            .law
+            .as_ref()
+            .expect("batched jobs have a law")
+            .k2
+            .clone();
+        let job0 = first.job.clone();
+        let built = self.cache.get_or_build(&key, || {
+            let plant = convert::discrete_plant(&job0).map_err(|e| match e {
+                ConvertError::Core(c) => c,
+                other => core_error(&other.to_string()),
+            })?;
+            Operator::new(&plant, job0.sampling.n_samples, convert::lead(&job0), &k2).map(Arc::new)
+        });
+        let op = match built {
+            Ok(op) => op,
+            Err(e) => {
+                let ill = matches!(e, ilc_core::CoreError::SingularFeedthrough { .. });
+                return batch
+                    .into_iter()
+                    .map(|p| {
+                        let t = if ill {
+                            Termination::IllPosed(e.clone())
+                        } else {
+                            Termination::InvalidInput(e.clone())
+                        };
+                        failed(p.job, t, e.to_string())
+                    })
+                    .collect();
+            }
+        };
+        let (m, r) = (op.n_outputs(), op.n_inputs());
+        // Inputs of every job: reference samples, initial input, settings. A job whose
+        // inputs cannot be built becomes a failed row; the rest run together.
+        let mut ready = Vec::with_capacity(batch.len());
+        let mut out = Vec::with_capacity(batch.len());
+        for p in batch {
+            let inputs = (|| {
+                let yd = convert::reference(&p.job, m)?;
+                let u1 = convert::initial_input(&p.job, r)?;
+                let settings =
+                    convert::run_settings(&p.job, study.output.record, &study.output.signal_trials);
+                Ok::<_, ConvertError>((yd, u1, settings))
+            })();
+            match (inputs, p.law) {
+                (Ok((yd, u1, settings)), Ok(law)) => ready.push((p.job, yd, u1, settings, law)),
+                (Err(e), _) | (_, Err(e)) => {
+                    let msg = e.to_string();
+                    out.push(failed(
+                        p.job,
+                        Termination::InvalidInput(core_error(&msg)),
+                        msg,
+                    ));
+                }
+            }
+        }
+        if !ready.is_empty() {
+            let inputs: Vec<JobInput<'_>> = ready
+                .iter()
+                .map(
+                    |(job, yd, u1, settings, law): &(Job, Mat<f64>, Option<Mat<f64>>, _, _)| {
+                        JobInput {
+                            reference: yd.as_ref(),
+                            initial_input: u1.as_ref().map(|u| u.as_ref()),
+                            x0: if job.plant.x0.iter().all(|&x| x == 0.0) {
+                                None
+                            } else {
+                                Some(&job.plant.x0)
+                            },
+                            law,
+                            settings,
+                            seed: job.seed,
+                        }
+                    },
+                )
+                .collect();
+            let outcomes = run_batch(&op, &inputs, Par::Seq);
+            drop(inputs);
+            let wall = start.elapsed().as_micros() as u64 / ready.len().max(1) as u64;
+            for ((job, ..), outcome) in ready.into_iter().zip(outcomes) {
+                let error = match &outcome.termination {
+                    Termination::IllPosed(e) | Termination::InvalidInput(e) => Some(e.to_string()),
+                    _ => None,
+                };
+                out.push(JobResult {
+                    job,
+                    outcome,
+                    error,
+                    wall_us: wall,
+                });
+            }
+        }
+        out
+    }
+}
+
+/// A job input that ilc-core never saw (reference, initial input, dt) as the core error the
+/// rejected outcome carries; the row's `error` column holds the full message.
+fn core_error(message: &str) -> ilc_core::CoreError {
+    ilc_core::CoreError::InvalidSetting {
+        field: "job input",
+        value: message.to_string(),
+        why: "the job's inputs could not be built",
+    }
+}
+
+fn failed(job: Job, termination: Termination, message: String) -> JobResult {
+    JobResult {
+        job,
+        outcome: JobOutcome::rejected(termination, ilc_core::Kernel::DenseLifted.name()),
+        error: Some(message),
+        wall_us: 0,
+    }
+}
+
+/// Whether a study records anything beyond the summary row.
+pub fn records_curves(record: Record) -> bool {
+    !matches!(record, Record::Summary)
+}
