@@ -50,21 +50,20 @@ pub(crate) fn solve(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     a.partial_piv_lu().solve(b)
 }
 
-/// Inverse of a square matrix together with its infinity-norm condition number.
-///
-/// Full pivoting; the condition number is infinite when the inverse is not finite.
-pub(crate) fn inverse_with_condition(a: MatRef<'_, f64>) -> (Mat<f64>, f64) {
+/// Inverse of a square matrix (full pivoting) and its infinity norm, which is infinite
+/// when the inverse is not finite (singular matrix).
+pub(crate) fn inverse_with_norm(a: MatRef<'_, f64>) -> (Mat<f64>, f64) {
     if a.nrows() == 0 {
-        return (Mat::zeros(0, 0), 1.0);
+        return (Mat::zeros(0, 0), 0.0);
     }
     let inv = a.full_piv_lu().inverse();
     let ni = inf_norm(inv.as_ref());
-    let cond = if ni.is_finite() && all_finite(inv.as_ref()) {
-        inf_norm(a) * ni
+    let ni = if ni.is_finite() && all_finite(inv.as_ref()) {
+        ni
     } else {
         f64::INFINITY
     };
-    (inv, cond)
+    (inv, ni)
 }
 
 /// True when every entry is finite.

@@ -122,9 +122,9 @@ pub enum CoreError {
         n_samples: usize,
     },
     /// `I + D K2` is singular (or numerically so): the current-trial feedback loop is ill-posed.
-    #[error("I + D K2 is singular (condition number {condition:e}): the algebraic loop of current-trial feedback is ill-posed; change Lp2/Ld2")]
+    #[error("I + D K2 is singular (loop sensitivity {condition:e}): the algebraic loop of current-trial feedback is ill-posed; change Lp2/Ld2")]
     SingularFeedthrough {
-        /// Infinity-norm condition number estimate (infinite when exactly singular).
+        /// ||(I + D K2)^-1|| (1 + ||D K2||) (infinite when exactly singular).
         condition: f64,
     },
     /// A gain matrix of the wrong shape (gains are r x m).

@@ -1,14 +1,16 @@
 //! The lifted operators of one (plant, N, lead, K2): built once, shared by many jobs.
 
 use crate::bounds::Bounds;
-use crate::dense::{identity_plus, inverse_with_condition, mul};
+use crate::dense::{identity_plus, inf_norm, inverse_with_norm, mul};
 use crate::error::CoreError;
 use crate::law::NormalisedLaw;
 use crate::markov::{block_toeplitz_lower, free_response, markov_parameters, relative_degree};
 use crate::plant::{check_finite, DiscretePlant};
 use faer::{Mat, MatRef};
 
-/// Condition number of `I + D K2` above which the current-trial loop counts as ill-posed.
+/// Sensitivity of the algebraic loop, ||(I + D K2)^-1|| (1 + ||D K2||), above which the
+/// current-trial feedback counts as ill-posed: relative rounding of the loop's entries is
+/// amplified by this factor in every sample's solve.
 pub const FEEDTHROUGH_CONDITION_LIMIT: f64 = 1e12;
 
 /// Which lead (shift of the learning terms) to use.
@@ -51,7 +53,7 @@ impl Operator {
     ///
     /// Errors: K2 of the wrong shape or non-finite; no input-output coupling on the horizon
     /// (with `Lead::Auto`); fewer than lead + 1 samples; `I + D K2` singular
-    /// (condition number above [`FEEDTHROUGH_CONDITION_LIMIT`]).
+    /// (loop sensitivity above [`FEEDTHROUGH_CONDITION_LIMIT`]).
     pub fn new(
         plant: &DiscretePlant,
         n_samples: usize,
@@ -83,8 +85,10 @@ impl Operator {
         if lead >= n_samples {
             return Err(CoreError::HorizonTooShort { n_samples, lead });
         }
-        let feedthrough = identity_plus(mul(plant.d(), k2.as_ref()).as_ref());
-        let (feedthrough_inv, feedthrough_condition) = inverse_with_condition(feedthrough.as_ref());
+        let dk2 = mul(plant.d(), k2.as_ref());
+        let feedthrough = identity_plus(dk2.as_ref());
+        let (feedthrough_inv, inv_norm) = inverse_with_norm(feedthrough.as_ref());
+        let feedthrough_condition = inv_norm * (1.0 + inf_norm(dk2.as_ref()));
         if !(feedthrough_condition <= FEEDTHROUGH_CONDITION_LIMIT) {
             return Err(CoreError::SingularFeedthrough {
                 condition: feedthrough_condition,
@@ -199,7 +203,7 @@ impl Operator {
     pub fn feedthrough_inv(&self) -> MatRef<'_, f64> {
         self.feedthrough_inv.as_ref()
     }
-    /// Infinity-norm condition number of I + D K2.
+    /// Loop sensitivity ||(I + D K2)^-1|| (1 + ||D K2||) (infinity norm); see [`FEEDTHROUGH_CONDITION_LIMIT`].
     pub fn feedthrough_condition(&self) -> f64 {
         self.feedthrough_condition
     }
