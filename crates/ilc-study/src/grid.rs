@@ -99,7 +99,9 @@ impl Grid {
                 if i + 1 == *count {
                     *stop
                 } else {
-                    start + (stop - start) * (i as f64 / (*count - 1) as f64)
+                    // two roundings, symmetric in the ends: linspace(0.1, 0.5, 5)[2] is 0.3 exactly
+                    let d = (*count - 1) as f64;
+                    (start * (d - i as f64) + stop * i as f64) / d
                 }
             }
             Grid::Logspace { start, stop, count } => {
@@ -510,7 +512,16 @@ mod tests {
         };
         assert_eq!(g.get(0), 0.0);
         assert_eq!(g.get(10), 1.0);
-        assert!((g.get(3) - 0.3).abs() < 1e-15);
+        assert_eq!(g.get(3), 0.3);
+        let g = Grid::Linspace {
+            start: 0.1,
+            stop: 0.5,
+            count: 5,
+        };
+        assert_eq!(
+            (1..4).map(|i| g.get(i)).collect::<Vec<_>>(),
+            vec![0.2, 0.3, 0.4]
+        );
     }
 
     #[test]
