@@ -96,7 +96,9 @@ impl Grid {
         let v = match self {
             Grid::List(v) => v.get(i as usize).copied().unwrap_or(f64::NAN),
             Grid::Linspace { start, stop, count } => {
-                if i + 1 == *count {
+                if i == 0 {
+                    *start
+                } else if i + 1 == *count {
                     *stop
                 } else {
                     // two roundings, symmetric in the ends: linspace(0.1, 0.5, 5)[2] is 0.3 exactly
