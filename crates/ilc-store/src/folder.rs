@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use crate::error::{io_err, Result, StoreError};
 use crate::key::JobKey;
 use crate::layout::{
-    fsync_dir, manifest_path, remove_file, rename, table_dir, tmp_name, LOCK_FILE, MANIFEST_DIR,
-    MANIFEST_FILE,
+    fsync_dir, manifest_path, remove_file, rename, staging_dir, table_dir, LOCK_FILE, MANIFEST_DIR,
+    MANIFEST_FILE, STAGING_DIR,
 };
 use crate::manifest::Manifest;
 use crate::part::read_job_keys;
@@ -53,6 +53,7 @@ pub(crate) fn classify(dir: &Path) -> Result<FolderKind> {
             LOCK_FILE => !is_dir,
             n if is_lock_leftover(n) => !is_dir,
             MANIFEST_DIR => is_dir && only_tmp_files(&entry.path())?,
+            STAGING_DIR => is_dir,
             "jobs" | "curves" | "signals" => is_dir && only_tmp_files(&entry.path())?,
             _ => false,
         };
@@ -92,22 +93,39 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
     let mut rec = Recovery::default();
     for table in Table::ALL {
         let tdir = table_dir(dir, table);
+        let sdir = staging_dir(dir, table);
         std::fs::create_dir_all(&tdir).map_err(io_err("create", &tdir))?;
+        std::fs::create_dir_all(&sdir).map_err(io_err("create", &sdir))?;
         let listed: HashSet<&str> = manifest
             .parts(table)
             .iter()
             .map(|p| p.file.as_str())
             .collect();
         let mut changed = false;
-        // Roll forward first: a listed part present only under its temporary name was committed.
+        // Roll forward first: a listed part present only in the staging folder was committed.
         for part in manifest.parts(table) {
             let path = tdir.join(&part.file);
-            let tmp = tdir.join(tmp_name(&part.file));
-            if !path.exists() && tmp.exists() {
-                rename(&tmp, &path)?;
+            let staged = sdir.join(&part.file);
+            if !path.exists() && staged.exists() {
+                rename(&staged, &path)?;
                 rec.rolled_forward.push(path);
                 changed = true;
             }
+        }
+        // Everything else in staging is uncommitted (or a copy of a part already moved).
+        for entry in std::fs::read_dir(&sdir).map_err(io_err("list", &sdir))? {
+            let entry = entry.map_err(io_err("list", &sdir))?;
+            if entry
+                .file_type()
+                .map_err(io_err("stat", entry.path()))?
+                .is_dir()
+            {
+                std::fs::remove_dir_all(entry.path()).map_err(io_err("remove", entry.path()))?;
+            } else {
+                remove_file(&entry.path())?;
+            }
+            rec.removed.push(entry.path());
+            changed = true;
         }
         for entry in std::fs::read_dir(&tdir).map_err(io_err("list", &tdir))? {
             let entry = entry.map_err(io_err("list", &tdir))?;
@@ -133,6 +151,7 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
         }
         if changed {
             fsync_dir(&tdir)?;
+            fsync_dir(&sdir)?;
         }
         for part in manifest.parts(table) {
             let path = tdir.join(&part.file);

@@ -4,12 +4,14 @@
 //! DIR/
 //!   _lock                       exclusive lock of the writing process (pid, host, start time)
 //!   _manifest/manifest.json     the single commit point: study, layout, committed part files
+//!   _staging/jobs/part-000002.parquet   being written, or committed but not yet moved (rolled forward)
 //!   jobs/part-000001.parquet    committed part files (only files listed in the manifest)
-//!   jobs/.part-000002.parquet.tmp   being written, or committed but not yet renamed (rolled forward)
 //!   curves/...  signals/...
 //! ```
-//! Every bookkeeping name starts with `_` or `.` and no bookkeeping name ends in `.parquet`, so
-//! `DIR/jobs/*.parquet` globs and pyarrow/Polars/DuckDB directory reads see exactly the committed parts.
+//! Every bookkeeping name starts with `_` or `.`, and part files are written in `_staging/` and moved into
+//! the table folders only once committed, so the table folders hold nothing but committed parts:
+//! `DIR/jobs/*.parquet` globs and pyarrow/Polars/DuckDB directory reads see exactly the committed rows
+//! (Polars' directory scan does not skip hidden files; it refuses a folder with mixed extensions).
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -23,6 +25,8 @@ pub const LOCK_FILE: &str = "_lock";
 pub const MANIFEST_DIR: &str = "_manifest";
 /// The manifest file inside [`MANIFEST_DIR`].
 pub const MANIFEST_FILE: &str = "manifest.json";
+/// Folder (directly under the results folder) where part files are written before they are committed.
+pub const STAGING_DIR: &str = "_staging";
 /// Temporary manifest name (written, fsynced, renamed over [`MANIFEST_FILE`]).
 pub(crate) const MANIFEST_TMP: &str = ".manifest.json.tmp";
 
@@ -41,9 +45,9 @@ pub(crate) fn part_name(seq: u64) -> String {
     format!("part-{seq:06}.parquet")
 }
 
-/// Temporary name of a part file while it is written (and between commit and rename).
-pub(crate) fn tmp_name(part: &str) -> String {
-    format!(".{part}.tmp")
+/// Staging folder of `table`: part files are written here and moved into the table folder once committed.
+pub fn staging_dir(dir: &Path, table: Table) -> PathBuf {
+    dir.join(STAGING_DIR).join(table.name())
 }
 
 /// Make the entries of directory `dir` (creations, renames, deletions) durable.

@@ -9,7 +9,7 @@ use crate::error::{Result, StoreError};
 use crate::folder::recover;
 use crate::folder::Recovery;
 use crate::key::JobKey;
-use crate::layout::{table_dir, tmp_name};
+use crate::layout::{staging_dir, table_dir};
 use crate::lock::FolderLock;
 use crate::manifest::{read_manifest, Manifest};
 use crate::merge::merge_table;
@@ -71,16 +71,17 @@ impl ResultsReader {
         &self.schemas
     }
 
-    /// Paths of the committed part files of `table`. A part committed just before a crash may still sit
-    /// under its temporary name (until the next open for writing renames it); that path is returned then.
+    /// Paths of the committed part files of `table`. A part committed just before a crash may still sit in
+    /// the staging folder (until the next open for writing moves it); that path is returned then.
     pub fn part_paths(&self, table: Table) -> Vec<PathBuf> {
         let tdir = table_dir(&self.dir, table);
+        let sdir = staging_dir(&self.dir, table);
         self.manifest
             .parts(table)
             .iter()
             .map(|p| {
                 let path = tdir.join(&p.file);
-                let tmp = tdir.join(tmp_name(&p.file));
+                let tmp = sdir.join(&p.file);
                 if !path.exists() && tmp.exists() {
                     tmp
                 } else {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::Result;
 use crate::key::JobKey;
-use crate::layout::{fsync_dir, part_name, remove_file, rename, table_dir, tmp_name};
+use crate::layout::{fsync_dir, part_name, remove_file, rename, staging_dir, table_dir};
 use crate::manifest::PartEntry;
 use crate::part::{FileMeta, PartFormat, PartWriter};
 use crate::rows::TableRow;
@@ -22,7 +22,7 @@ pub(crate) struct WriteCtx {
     pub batch_rows: usize,
 }
 
-/// A complete, fsynced part file under its temporary name, not yet listed in the manifest.
+/// A complete, fsynced part file in the staging folder, not yet listed in the manifest.
 #[derive(Debug)]
 pub(crate) struct StagedPart {
     pub table: Table,
@@ -31,7 +31,7 @@ pub(crate) struct StagedPart {
     pub path: PathBuf,
 }
 
-/// Rename committed staged parts to their final names and make the renames durable.
+/// Move committed staged parts into their table folders and make the moves durable.
 pub(crate) fn publish(dir: &Path, staged: &[StagedPart]) -> Result<()> {
     for s in staged {
         rename(&s.tmp, &s.path)?;
@@ -39,6 +39,7 @@ pub(crate) fn publish(dir: &Path, staged: &[StagedPart]) -> Result<()> {
     for table in Table::ALL {
         if staged.iter().any(|s| s.table == table) {
             fsync_dir(&table_dir(dir, table))?;
+            fsync_dir(&staging_dir(dir, table))?;
         }
     }
     Ok(())
@@ -160,8 +161,7 @@ impl<'a, T: TableRow> PartSink<'a, T> {
     fn open_next(&mut self) -> Result<()> {
         let name = part_name(*self.next_part);
         *self.next_part += 1;
-        let tdir = table_dir(self.dir, T::TABLE);
-        let tmp = tdir.join(tmp_name(&name));
+        let tmp = staging_dir(self.dir, T::TABLE).join(&name);
         let writer = PartWriter::create(
             tmp,
             self.ctx.schemas.get(T::TABLE),
@@ -195,12 +195,11 @@ impl<'a, T: TableRow> PartSink<'a, T> {
 
     fn close_current(&mut self) -> Result<()> {
         if let Some(c) = self.current.take() {
-            let tdir = table_dir(self.dir, T::TABLE);
             let (rows, bytes) = c.writer.finish()?;
             self.staged.push(StagedPart {
                 table: T::TABLE,
-                tmp: tdir.join(tmp_name(&c.name)),
-                path: tdir.join(&c.name),
+                tmp: staging_dir(self.dir, T::TABLE).join(&c.name),
+                path: table_dir(self.dir, T::TABLE).join(&c.name),
                 entry: PartEntry {
                     file: c.name,
                     rows,
@@ -219,7 +218,7 @@ impl<T: TableRow> Drop for PartSink<'_, T> {
     fn drop(&mut self) {
         discard(&self.staged);
         if let Some(c) = self.current.take() {
-            let tmp = table_dir(self.dir, T::TABLE).join(tmp_name(&c.name));
+            let tmp = staging_dir(self.dir, T::TABLE).join(&c.name);
             drop(c);
             let _ = remove_file(&tmp);
         }

@@ -118,7 +118,7 @@ pub struct ResultsWriter {
     curves: Vec<CurveRows>,
     signals: Vec<SignalRows>,
     pending_rows: [usize; 3],
-    _lock: FolderLock,
+    lock: FolderLock,
 }
 
 impl ResultsWriter {
@@ -230,7 +230,7 @@ impl ResultsWriter {
             curves: Vec::new(),
             signals: Vec::new(),
             pending_rows: [0; 3],
-            _lock: lock,
+            lock,
         };
         Ok((writer, report))
     }
@@ -238,6 +238,11 @@ impl ResultsWriter {
     /// The results folder.
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// What this writer's lock file records (pid, host, start time).
+    pub fn lock_info(&self) -> &LockInfo {
+        self.lock.info()
     }
 
     /// The study's table schemas.
@@ -299,7 +304,9 @@ impl ResultsWriter {
     /// Make every pushed job durable: write one part file per table (sorted by key, then trial) under a
     /// temporary name, fsync, commit a new manifest (the atomic commit point), rename the parts into place,
     /// then merge small parts if a size tier is full. If it fails before the manifest is replaced, nothing
-    /// is committed and the pushed jobs stay pending (a later commit retries them).
+    /// is committed and the pushed jobs stay pending (a later commit retries them). An error after the
+    /// commit point (moving parts into place, merging) is returned too, but the jobs are committed
+    /// ([`ResultsWriter::is_committed`] says so) and the next open finishes the move.
     pub fn commit(&mut self) -> Result<CommitReport> {
         let mut report = CommitReport {
             committed_jobs: self.committed.len() as u64,

@@ -8,7 +8,7 @@ use std::collections::{BTreeSet, HashSet};
 use std::path::Path;
 
 use common::{record, small_options, spec};
-use ilc_store::layout::{manifest_path, table_dir};
+use ilc_store::layout::{manifest_path, staging_dir, table_dir};
 use ilc_store::{OpenMode, ResultsReader, ResultsWriter, SignalLayout, StoreError, Table};
 
 const SISO: SignalLayout = SignalLayout::SISO;
@@ -19,7 +19,7 @@ fn open(dir: &Path) -> (ResultsWriter, ilc_store::OpenReport) {
 
 fn counts(dir: &Path) -> (usize, usize, usize) {
     let r = ResultsReader::open(dir).unwrap();
-    let jobs = r.jobs().map(|x| x.unwrap()).count();
+    let jobs = r.jobs().collect::<Result<Vec<_>, _>>().unwrap().len();
     let curves: usize = r.curves().map(|x| x.unwrap().trials as usize).sum();
     let signals: usize = r.signals().map(|x| x.unwrap().t.len()).sum();
     (jobs, curves, signals)
@@ -109,6 +109,15 @@ fn garbage_truncated_and_temporary_leftovers_are_cleaned_and_never_read() {
             curves_dir.join(".part-000903.parquet.tmp"),
             b"half a part".to_vec(),
         ),
+        // Written in staging, never committed; and an interrupted write there.
+        (
+            staging_dir(&dir, Table::Jobs).join("part-000904.parquet"),
+            bytes.clone(),
+        ),
+        (
+            staging_dir(&dir, Table::Curves).join("part-000905.parquet"),
+            bytes[..100].to_vec(),
+        ),
         (
             table_dir(&dir, Table::Signals).join("stray.txt"),
             b"x".to_vec(),
@@ -155,18 +164,15 @@ fn a_part_committed_but_not_yet_renamed_is_rolled_forward() {
     let mut moved = Vec::new();
     for table in Table::ALL {
         for path in reader.part_paths(table) {
-            let tmp = path.with_file_name(format!(
-                ".{}.tmp",
-                path.file_name().unwrap().to_string_lossy()
-            ));
-            std::fs::rename(&path, &tmp).unwrap();
+            let staged = staging_dir(&dir, table).join(path.file_name().unwrap());
+            std::fs::rename(&path, &staged).unwrap();
             moved.push(path);
         }
     }
     assert_eq!(
         counts(&dir),
         expected_counts(0..9),
-        "readers find committed parts under their temporary names"
+        "readers find committed parts still in staging"
     );
     let (w, report) = open(&dir);
     assert_eq!(report.resumed_jobs, 9);
@@ -188,8 +194,8 @@ fn a_failed_commit_keeps_the_previous_commit_and_the_pending_jobs() {
     for k in 5..10 {
         w.push(record(k, SISO)).unwrap();
     }
-    // Part files cannot be created: the curves folder is replaced by a file.
-    let curves_dir = table_dir(&dir, Table::Curves);
+    // Part files cannot be created: the curves staging folder is replaced by a file.
+    let curves_dir = staging_dir(&dir, Table::Curves);
     let saved = tmp.path().join("saved-curves");
     std::fs::rename(&curves_dir, &saved).unwrap();
     std::fs::write(&curves_dir, b"not a folder").unwrap();
@@ -198,10 +204,9 @@ fn a_failed_commit_keeps_the_previous_commit_and_the_pending_jobs() {
     assert_eq!(w.pending_jobs(), 5);
     std::fs::remove_file(&curves_dir).unwrap();
     std::fs::rename(&saved, &curves_dir).unwrap();
-    let leftover_tmp: Vec<_> = std::fs::read_dir(table_dir(&dir, Table::Jobs))
+    let leftover_tmp: Vec<_> = std::fs::read_dir(staging_dir(&dir, Table::Jobs))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".tmp"))
         .collect();
     assert!(
         leftover_tmp.is_empty(),
@@ -273,4 +278,37 @@ fn a_damaged_committed_part_is_reported_with_its_path() {
         ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Fresh, small_options()).unwrap();
     assert_eq!(report.resumed_jobs, 0);
     assert!(!part.exists());
+}
+
+#[test]
+fn a_commit_that_fails_after_its_commit_point_is_still_committed_and_finished_on_open() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    for k in 0..7 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    // The manifest can be written but the parts cannot be moved into the curves folder.
+    let curves_dir = table_dir(&dir, Table::Curves);
+    std::fs::remove_dir(&curves_dir).unwrap();
+    std::fs::write(&curves_dir, b"not a folder").unwrap();
+    assert!(w.commit().is_err());
+    assert_eq!(
+        w.pending_jobs(),
+        0,
+        "the jobs are committed: the manifest lists them"
+    );
+    assert!(w.is_committed(3));
+    drop(w);
+    std::fs::remove_file(&curves_dir).unwrap();
+    std::fs::create_dir(&curves_dir).unwrap();
+    assert_eq!(
+        counts(&dir),
+        expected_counts(0..7),
+        "readers find the parts in staging"
+    );
+    let (_w, report) = open(&dir);
+    assert_eq!(report.resumed_jobs, 7);
+    assert!(!report.recovery.rolled_forward.is_empty());
+    assert_eq!(counts(&dir), expected_counts(0..7));
 }
