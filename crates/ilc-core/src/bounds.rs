@@ -21,12 +21,24 @@
 //!   and the printed rho_minus.
 
 use crate::dense::{identity_minus, inf_norm, mul};
+use crate::error::CoreError;
 use crate::expm::expm;
 use crate::law::{Law, NormalisedLaw};
 use crate::markov::markov_block;
-use crate::operator::Operator;
+use crate::operator::{prepare, Lead, Operator};
+use crate::plant::DiscretePlant;
 use crate::quadrature::integrate;
 use faer::{Mat, MatRef};
+
+/// What the bounds read: Markov blocks, lead, K2 and the feedthrough I + D K2.
+pub(crate) struct BoundsData<'a> {
+    pub(crate) plant: &'a DiscretePlant,
+    pub(crate) markov: MatRef<'a, f64>,
+    pub(crate) lead: usize,
+    pub(crate) k2: MatRef<'a, f64>,
+    pub(crate) feedthrough: MatRef<'a, f64>,
+    pub(crate) feedthrough_inv: MatRef<'a, f64>,
+}
 
 /// All bound quantities of one (operator, law).
 #[derive(Debug, Clone, PartialEq)]
@@ -107,16 +119,41 @@ impl Bounds {
     /// Computes every bound of `law` on `op`; with `continuous`, also the continuous
     /// integrals when the plant came from [`crate::ContinuousPlant::zoh`].
     pub fn compute(op: &Operator, law: &NormalisedLaw, continuous: bool) -> Self {
-        let m = op.n_outputs();
-        let n = op.n_samples();
-        let lam = op.lead();
+        Self::from_data(&op.bounds_data(), law, continuous)
+    }
+
+    /// The bounds without building the lifted operators (O(N) Markov blocks only): for
+    /// bound-only gain maps and long horizons. Errors as [`Operator::new`].
+    pub fn for_plant(
+        plant: &DiscretePlant,
+        n_samples: usize,
+        lead: Lead,
+        law: &NormalisedLaw,
+        continuous: bool,
+    ) -> Result<Self, CoreError> {
+        let p = prepare(plant, n_samples, lead, &law.k2)?;
+        let data = BoundsData {
+            plant,
+            markov: p.markov.as_ref(),
+            lead: p.lead,
+            k2: law.k2.as_ref(),
+            feedthrough: p.feedthrough.as_ref(),
+            feedthrough_inv: p.feedthrough_inv.as_ref(),
+        };
+        Ok(Self::from_data(&data, law, continuous))
+    }
+
+    fn from_data(op: &BoundsData<'_>, law: &NormalisedLaw, continuous: bool) -> Self {
+        let m = op.plant.n_outputs();
+        let n = op.markov.nrows() / m;
+        let lam = op.lead;
         let nc = n - lam;
-        let dt = op.dt();
-        let markov = op.markov();
+        let dt = op.plant.dt();
+        let markov = op.markov;
         let hat = |j: usize| markov_block(markov, m, lam + j);
 
         let kappa_k2: f64 = (1..nc)
-            .map(|j| inf_norm(mul(markov_block(markov, m, j), op.k2()).as_ref()))
+            .map(|j| inf_norm(mul(markov_block(markov, m, j), op.k2).as_ref()))
             .sum();
         let kappa_of = |k: MatRef<'_, f64>| -> f64 {
             (1..nc).map(|j| inf_norm(mul(hat(j), k).as_ref())).sum()
@@ -124,9 +161,9 @@ impl Bounds {
         let kappa_k1 = kappa_of(law.k1.as_ref());
         let kappa_ld1 = kappa_of(law.ld1.as_ref());
 
-        let inv_norm = inf_norm(op.feedthrough_inv());
+        let inv_norm = inf_norm(op.feedthrough_inv);
         let rho_minus = 1.0 / inv_norm - kappa_k2;
-        let rho_minus_paper = inf_norm(op.feedthrough()) - kappa_k2;
+        let rho_minus_paper = inf_norm(op.feedthrough) - kappa_k2;
         let rho_1 = inf_norm(mul(hat(0), law.ld1.as_ref()).as_ref()) + kappa_ld1;
 
         // The e_k operator Q: blocks q_j = ĥ_j K1 + (ĥ_j - ĥ_(j-1)) Kd / dt.
@@ -164,7 +201,7 @@ impl Bounds {
 
         let p0 = mul(hat(0), law.ld1.as_ref());
         let spectral_radius = spectral_radius(
-            op.feedthrough(),
+            op.feedthrough,
             identity_minus(q0.as_ref()).as_ref(),
             p0.as_ref(),
         );
@@ -193,10 +230,10 @@ impl Bounds {
             spectral_radius,
         };
         if continuous {
-            if let Some(cp) = op.plant().continuous_source() {
+            if let Some(cp) = op.plant.continuous_source() {
                 let horizon = (n - 1) as f64 * dt;
                 let kc = |k: MatRef<'_, f64>| continuous_kappa(cp.a(), cp.b(), cp.c(), k, horizon);
-                out.kappa_k2_continuous = Some(kc(op.k2()));
+                out.kappa_k2_continuous = Some(kc(op.k2));
                 out.kappa_k1_continuous = Some(kc(law.k1.as_ref()));
                 out.kappa_ld1_continuous = Some(kc(law.ld1.as_ref()));
                 if law.law == Law::PdType {

@@ -62,38 +62,14 @@ impl Operator {
     ) -> Result<Self, CoreError> {
         let m = plant.n_outputs();
         let r = plant.n_inputs();
-        if k2.nrows() != r || k2.ncols() != m {
-            return Err(CoreError::GainShape {
-                gain: "K2",
-                rows: k2.nrows(),
-                cols: k2.ncols(),
-                expected_rows: r,
-                expected_cols: m,
-            });
-        }
-        check_finite("K2", k2.as_ref())?;
-        if n_samples == 0 {
-            return Err(CoreError::HorizonTooShort { n_samples, lead: 0 });
-        }
-        let markov = markov_parameters(plant, n_samples);
-        check_finite("Markov parameters", markov.as_ref())?;
-        let relative_degree = relative_degree(markov.as_ref(), m);
-        let lead = match lead {
-            Lead::Fixed(l) => l,
-            Lead::Auto => relative_degree.ok_or(CoreError::NoInputOutputCoupling { n_samples })?,
-        };
-        if lead >= n_samples {
-            return Err(CoreError::HorizonTooShort { n_samples, lead });
-        }
-        let dk2 = mul(plant.d(), k2.as_ref());
-        let feedthrough = identity_plus(dk2.as_ref());
-        let (feedthrough_inv, inv_norm) = inverse_with_norm(feedthrough.as_ref());
-        let feedthrough_condition = inv_norm * (1.0 + inf_norm(dk2.as_ref()));
-        if !(feedthrough_condition <= FEEDTHROUGH_CONDITION_LIMIT) {
-            return Err(CoreError::SingularFeedthrough {
-                condition: feedthrough_condition,
-            });
-        }
+        let Prepared {
+            markov,
+            relative_degree,
+            lead,
+            feedthrough,
+            feedthrough_inv,
+            feedthrough_condition,
+        } = prepare(plant, n_samples, lead, k2)?;
         let (t_blocks, s_blocks) =
             closed_loop_blocks(markov.as_ref(), m, r, k2.as_ref(), feedthrough_inv.as_ref());
         let g = block_toeplitz_lower(markov.as_ref(), m);
@@ -212,6 +188,79 @@ impl Operator {
     pub fn bounds(&self, law: &NormalisedLaw) -> Bounds {
         Bounds::compute(self, law, false)
     }
+
+    /// The view of this operator that the bounds need.
+    pub(crate) fn bounds_data(&self) -> crate::bounds::BoundsData<'_> {
+        crate::bounds::BoundsData {
+            plant: &self.plant,
+            markov: self.markov.as_ref(),
+            lead: self.lead,
+            k2: self.k2.as_ref(),
+            feedthrough: self.feedthrough.as_ref(),
+            feedthrough_inv: self.feedthrough_inv.as_ref(),
+        }
+    }
+}
+
+/// The Markov parameters, lead and feedthrough shared by [`Operator::new`] and
+/// [`Bounds::for_plant`], validated.
+pub(crate) struct Prepared {
+    pub(crate) markov: Mat<f64>,
+    pub(crate) relative_degree: Option<usize>,
+    pub(crate) lead: usize,
+    pub(crate) feedthrough: Mat<f64>,
+    pub(crate) feedthrough_inv: Mat<f64>,
+    pub(crate) feedthrough_condition: f64,
+}
+
+pub(crate) fn prepare(
+    plant: &DiscretePlant,
+    n_samples: usize,
+    lead: Lead,
+    k2: &Mat<f64>,
+) -> Result<Prepared, CoreError> {
+    let m = plant.n_outputs();
+    let r = plant.n_inputs();
+    if k2.nrows() != r || k2.ncols() != m {
+        return Err(CoreError::GainShape {
+            gain: "K2",
+            rows: k2.nrows(),
+            cols: k2.ncols(),
+            expected_rows: r,
+            expected_cols: m,
+        });
+    }
+    check_finite("K2", k2.as_ref())?;
+    if n_samples == 0 {
+        return Err(CoreError::HorizonTooShort { n_samples, lead: 0 });
+    }
+    let markov = markov_parameters(plant, n_samples);
+    check_finite("Markov parameters", markov.as_ref())?;
+    let relative_degree = relative_degree(markov.as_ref(), m);
+    let lead = match lead {
+        Lead::Fixed(l) => l,
+        Lead::Auto => relative_degree.ok_or(CoreError::NoInputOutputCoupling { n_samples })?,
+    };
+    if lead >= n_samples {
+        return Err(CoreError::HorizonTooShort { n_samples, lead });
+    }
+    let dk2 = mul(plant.d(), k2.as_ref());
+    let feedthrough = identity_plus(dk2.as_ref());
+    let (feedthrough_inv, inv_norm) = inverse_with_norm(feedthrough.as_ref());
+    let feedthrough_condition = inv_norm * (1.0 + inf_norm(dk2.as_ref()));
+    if !(feedthrough_condition <= FEEDTHROUGH_CONDITION_LIMIT) {
+        return Err(CoreError::SingularFeedthrough {
+            condition: feedthrough_condition,
+        });
+    }
+    Ok(Prepared {
+        markov,
+        relative_degree,
+        lead,
+        feedthrough,
+        feedthrough_inv,
+        feedthrough_condition,
+    })
 }
 
 /// Block forward substitution for the Markov blocks of T and S.
