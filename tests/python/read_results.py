@@ -51,7 +51,7 @@ def main():
 
     # Bookkeeping is there (so ignoring it below means something): staged parts under DIR/_staging/ and
     # the lock; the table folders themselves hold only committed parts.
-    staged = [n for t in TABLES for n in os.listdir(os.path.join(root, "_staging", t))]
+    staged = os.listdir(os.path.join(root, "_staging"))
     if expected and expected.get("planted_hidden"):
         check(len(staged) >= expected["planted_hidden"], f"expected planted staged parts, found {staged}")
         check(os.path.exists(os.path.join(root, "_lock")), "expected a held lock")

@@ -91,11 +91,11 @@ pub struct Recovery {
 /// Table folders belong to the store: any file in them that the manifest does not list is deleted.
 pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
     let mut rec = Recovery::default();
+    let sdir = staging_dir(dir);
+    std::fs::create_dir_all(&sdir).map_err(io_err("create", &sdir))?;
     for table in Table::ALL {
         let tdir = table_dir(dir, table);
-        let sdir = staging_dir(dir, table);
         std::fs::create_dir_all(&tdir).map_err(io_err("create", &tdir))?;
-        std::fs::create_dir_all(&sdir).map_err(io_err("create", &sdir))?;
         let listed: HashSet<&str> = manifest
             .parts(table)
             .iter()
@@ -111,21 +111,6 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
                 rec.rolled_forward.push(path);
                 changed = true;
             }
-        }
-        // Everything else in staging is uncommitted (or a copy of a part already moved).
-        for entry in std::fs::read_dir(&sdir).map_err(io_err("list", &sdir))? {
-            let entry = entry.map_err(io_err("list", &sdir))?;
-            if entry
-                .file_type()
-                .map_err(io_err("stat", entry.path()))?
-                .is_dir()
-            {
-                std::fs::remove_dir_all(entry.path()).map_err(io_err("remove", entry.path()))?;
-            } else {
-                remove_file(&entry.path())?;
-            }
-            rec.removed.push(entry.path());
-            changed = true;
         }
         for entry in std::fs::read_dir(&tdir).map_err(io_err("list", &tdir))? {
             let entry = entry.map_err(io_err("list", &tdir))?;
@@ -151,7 +136,6 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
         }
         if changed {
             fsync_dir(&tdir)?;
-            fsync_dir(&sdir)?;
         }
         for part in manifest.parts(table) {
             let path = tdir.join(&part.file);
@@ -174,6 +158,25 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
                 Err(e) => return Err(io_err("stat", &path)(e)),
             }
         }
+    }
+    // Everything left in staging is uncommitted (or a copy of a part already moved).
+    let mut staged_removed = false;
+    for entry in std::fs::read_dir(&sdir).map_err(io_err("list", &sdir))? {
+        let entry = entry.map_err(io_err("list", &sdir))?;
+        if entry
+            .file_type()
+            .map_err(io_err("stat", entry.path()))?
+            .is_dir()
+        {
+            std::fs::remove_dir_all(entry.path()).map_err(io_err("remove", entry.path()))?;
+        } else {
+            remove_file(&entry.path())?;
+        }
+        rec.removed.push(entry.path());
+        staged_removed = true;
+    }
+    if staged_removed {
+        fsync_dir(&sdir)?;
     }
     let mdir = dir.join(MANIFEST_DIR);
     if mdir.exists() {

@@ -4,7 +4,7 @@
 //! DIR/
 //!   _lock                       exclusive lock of the writing process (pid, host, start time)
 //!   _manifest/manifest.json     the single commit point: study, layout, committed part files
-//!   _staging/jobs/part-000002.parquet   being written, or committed but not yet moved (rolled forward)
+//!   _staging/part-000002.parquet   being written, or committed but not yet moved (rolled forward)
 //!   jobs/part-000001.parquet    committed part files (only files listed in the manifest)
 //!   curves/...  signals/...
 //! ```
@@ -45,9 +45,10 @@ pub(crate) fn part_name(seq: u64) -> String {
     format!("part-{seq:06}.parquet")
 }
 
-/// Staging folder of `table`: part files are written here and moved into the table folder once committed.
-pub fn staging_dir(dir: &Path, table: Table) -> PathBuf {
-    dir.join(STAGING_DIR).join(table.name())
+/// Staging folder: part files of all tables are written here (part numbers are unique across tables) and
+/// moved into their table folder once committed.
+pub fn staging_dir(dir: &Path) -> PathBuf {
+    dir.join(STAGING_DIR)
 }
 
 /// Make the entries of directory `dir` (creations, renames, deletions) durable.

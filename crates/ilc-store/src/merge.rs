@@ -14,7 +14,7 @@ use crate::manifest::{write_manifest, Manifest, PartEntry};
 use crate::record::{CurveRows, JobRow, SignalRows};
 use crate::rows::{PartRows, TableRow};
 use crate::schema::Table;
-use crate::sink::{discard, publish, PartSink, StagedPart, WriteCtx};
+use crate::sink::{discard, publish, sync_staging, PartSink, StagedPart, WriteCtx};
 
 /// Merge `victims` (committed parts of `T`'s table, by file name) into files of about `split_rows` rows,
 /// commit the replacement and publish it. `manifest` is updated in place only once the commit is durable.
@@ -80,7 +80,7 @@ pub(crate) fn merge_parts<T: TableRow>(
     let parts = next.parts_mut(table);
     parts.retain(|p| !victims.iter().any(|v| v.file == p.file));
     parts.extend(staged.iter().map(|s| s.entry.clone()));
-    if let Err(e) = write_manifest(dir, &next) {
+    if let Err(e) = sync_staging(dir).and_then(|()| write_manifest(dir, &next)) {
         discard(&staged);
         return Err(e);
     }
@@ -99,7 +99,7 @@ fn finish_replacement(
     for v in victims {
         remove_file(&tdir.join(&v.file))?;
     }
-    publish(dir, staged)
+    publish(staged)
 }
 
 /// Size tier of a part: floor(log_fan_in(rows)); parts of one tier are merged together once there are

@@ -75,7 +75,7 @@ impl ResultsReader {
     /// the staging folder (until the next open for writing moves it); that path is returned then.
     pub fn part_paths(&self, table: Table) -> Vec<PathBuf> {
         let tdir = table_dir(&self.dir, table);
-        let sdir = staging_dir(&self.dir, table);
+        let sdir = staging_dir(&self.dir);
         self.manifest
             .parts(table)
             .iter()

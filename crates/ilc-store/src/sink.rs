@@ -31,16 +31,17 @@ pub(crate) struct StagedPart {
     pub path: PathBuf,
 }
 
-/// Move committed staged parts into their table folders and make the moves durable.
-pub(crate) fn publish(dir: &Path, staged: &[StagedPart]) -> Result<()> {
+/// Make the staged files' folder entries durable: done once before the manifest commit, so a committed
+/// part can always be found after a crash.
+pub(crate) fn sync_staging(dir: &Path) -> Result<()> {
+    fsync_dir(&staging_dir(dir))
+}
+
+/// Move committed staged parts into their table folders. Not fsynced on purpose: the manifest already made
+/// them durable, and a move lost in a crash is redone by the next open (readers look in staging meanwhile).
+pub(crate) fn publish(staged: &[StagedPart]) -> Result<()> {
     for s in staged {
         rename(&s.tmp, &s.path)?;
-    }
-    for table in Table::ALL {
-        if staged.iter().any(|s| s.table == table) {
-            fsync_dir(&table_dir(dir, table))?;
-            fsync_dir(&staging_dir(dir, table))?;
-        }
     }
     Ok(())
 }
@@ -161,7 +162,7 @@ impl<'a, T: TableRow> PartSink<'a, T> {
     fn open_next(&mut self) -> Result<()> {
         let name = part_name(*self.next_part);
         *self.next_part += 1;
-        let tmp = staging_dir(self.dir, T::TABLE).join(&name);
+        let tmp = staging_dir(self.dir).join(&name);
         let writer = PartWriter::create(
             tmp,
             self.ctx.schemas.get(T::TABLE),
@@ -198,7 +199,7 @@ impl<'a, T: TableRow> PartSink<'a, T> {
             let (rows, bytes) = c.writer.finish()?;
             self.staged.push(StagedPart {
                 table: T::TABLE,
-                tmp: staging_dir(self.dir, T::TABLE).join(&c.name),
+                tmp: staging_dir(self.dir).join(&c.name),
                 path: table_dir(self.dir, T::TABLE).join(&c.name),
                 entry: PartEntry {
                     file: c.name,
@@ -218,7 +219,7 @@ impl<T: TableRow> Drop for PartSink<'_, T> {
     fn drop(&mut self) {
         discard(&self.staged);
         if let Some(c) = self.current.take() {
-            let tmp = staging_dir(self.dir, T::TABLE).join(&c.name);
+            let tmp = staging_dir(self.dir).join(&c.name);
             drop(c);
             let _ = remove_file(&tmp);
         }

@@ -14,7 +14,7 @@ use crate::part::{FileMeta, PartFormat};
 use crate::record::{CurveRows, JobRecord, JobRow, SignalRows};
 use crate::rows::TableRow;
 use crate::schema::{NormSet, SignalLayout, Table, TableSchemas, SCHEMA_VERSION};
-use crate::sink::{discard, publish, PartSink, StagedPart, WriteCtx};
+use crate::sink::{discard, publish, sync_staging, PartSink, StagedPart, WriteCtx};
 
 /// What a run writes: the study (canonical text and its hash, both from ilc-study), the tool version, and
 /// the study's table layout.
@@ -353,7 +353,7 @@ impl ResultsWriter {
         for s in &staged {
             next.parts_mut(s.table).push(s.entry.clone());
         }
-        if let Err(e) = write_manifest(&self.dir, &next) {
+        if let Err(e) = sync_staging(&self.dir).and_then(|()| write_manifest(&self.dir, &next)) {
             discard(&staged);
             return Err(e);
         }
@@ -367,7 +367,7 @@ impl ResultsWriter {
         self.signals.clear();
         self.pending_rows = [0; 3];
         report.committed_jobs = self.committed.len() as u64;
-        publish(&self.dir, &staged)?;
+        publish(&staged)?;
         for table in Table::ALL {
             let victims = tiered_victims(
                 &self.manifest,

@@ -83,7 +83,7 @@ fn pyarrow_pandas_polars_and_duckdb_read_the_folder() {
         let part = &reader.part_paths(table)[0];
         std::fs::copy(
             part,
-            ilc_store::layout::staging_dir(&dir, table).join("part-999999.parquet"),
+            ilc_store::layout::staging_dir(&dir).join(format!("part-99999{}.parquet", planted)),
         )
         .unwrap();
         planted += 1;

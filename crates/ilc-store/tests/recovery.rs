@@ -110,12 +110,9 @@ fn garbage_truncated_and_temporary_leftovers_are_cleaned_and_never_read() {
             b"half a part".to_vec(),
         ),
         // Written in staging, never committed; and an interrupted write there.
+        (staging_dir(&dir).join("part-000904.parquet"), bytes.clone()),
         (
-            staging_dir(&dir, Table::Jobs).join("part-000904.parquet"),
-            bytes.clone(),
-        ),
-        (
-            staging_dir(&dir, Table::Curves).join("part-000905.parquet"),
+            staging_dir(&dir).join("part-000905.parquet"),
             bytes[..100].to_vec(),
         ),
         (
@@ -164,7 +161,7 @@ fn a_part_committed_but_not_yet_renamed_is_rolled_forward() {
     let mut moved = Vec::new();
     for table in Table::ALL {
         for path in reader.part_paths(table) {
-            let staged = staging_dir(&dir, table).join(path.file_name().unwrap());
+            let staged = staging_dir(&dir).join(path.file_name().unwrap());
             std::fs::rename(&path, &staged).unwrap();
             moved.push(path);
         }
@@ -194,17 +191,16 @@ fn a_failed_commit_keeps_the_previous_commit_and_the_pending_jobs() {
     for k in 5..10 {
         w.push(record(k, SISO)).unwrap();
     }
-    // Part files cannot be created: the curves staging folder is replaced by a file.
-    let curves_dir = staging_dir(&dir, Table::Curves);
-    let saved = tmp.path().join("saved-curves");
-    std::fs::rename(&curves_dir, &saved).unwrap();
-    std::fs::write(&curves_dir, b"not a folder").unwrap();
+    // The curves part cannot be created: a folder sits where its staging file would go (the jobs part,
+    // written first, succeeds and must be cleaned away).
+    let blocker = staging_dir(&dir).join(format!("part-{:06}.parquet", w.manifest().next_part + 1));
+    std::fs::create_dir(&blocker).unwrap();
     let err = w.commit().unwrap_err();
     assert!(matches!(err, StoreError::Io { .. }), "{err}");
+    assert!(err.to_string().contains("part-"), "{err}");
     assert_eq!(w.pending_jobs(), 5);
-    std::fs::remove_file(&curves_dir).unwrap();
-    std::fs::rename(&saved, &curves_dir).unwrap();
-    let leftover_tmp: Vec<_> = std::fs::read_dir(staging_dir(&dir, Table::Jobs))
+    std::fs::remove_dir(&blocker).unwrap();
+    let leftover_tmp: Vec<_> = std::fs::read_dir(staging_dir(&dir))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
