@@ -248,7 +248,7 @@ pub(crate) fn prepare(
     let feedthrough = identity_plus(dk2.as_ref());
     let (feedthrough_inv, inv_norm) = inverse_with_norm(feedthrough.as_ref());
     let feedthrough_condition = inv_norm * (1.0 + inf_norm(dk2.as_ref()));
-    if !(feedthrough_condition <= FEEDTHROUGH_CONDITION_LIMIT) {
+    if feedthrough_condition.is_nan() || feedthrough_condition > FEEDTHROUGH_CONDITION_LIMIT {
         return Err(CoreError::SingularFeedthrough {
             condition: feedthrough_condition,
         });

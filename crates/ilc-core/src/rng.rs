@@ -47,7 +47,7 @@ impl Gaussian {
     }
 
     /// Next N(0, 1) deviate.
-    pub fn next(&mut self) -> f64 {
+    pub fn sample(&mut self) -> f64 {
         if let Some(z) = self.spare.take() {
             return z;
         }

@@ -89,10 +89,10 @@ impl RunSettings {
         if self.max_trials == 0 {
             return bad("max_trials", "0".into(), "at least one trial is needed");
         }
-        if !(self.tolerance >= 0.0) {
+        if self.tolerance.is_nan() || self.tolerance < 0.0 {
             return bad("tolerance", self.tolerance.to_string(), "must be >= 0");
         }
-        if !(self.divergence_threshold > 0.0) {
+        if self.divergence_threshold.is_nan() || self.divergence_threshold <= 0.0 {
             return bad(
                 "divergence_threshold",
                 self.divergence_threshold.to_string(),
@@ -359,7 +359,11 @@ pub fn run_batch_with_kernel(
         .collect()
 }
 
-/// Checks a job's inputs against the operator.
+/// Relative tolerance within which a job's K2 must equal its operator's K2.
+pub const K2_MATCH_TOL: f64 = 1e-12;
+
+/// Checks a job's inputs against the operator (shapes, finiteness, K2 equal to the
+/// operator's within [`K2_MATCH_TOL`], settings).
 pub fn validate_job(op: &Operator, job: &JobInput<'_>) -> Result<(), CoreError> {
     let n = op.n_samples();
     let m = op.n_outputs();
@@ -423,8 +427,10 @@ pub fn validate_job(op: &Operator, job: &JobInput<'_>) -> Result<(), CoreError> 
         shape("Kd", kd.as_ref(), r, m, "gains are r x m")?;
     }
     shape("K2", law.k2.as_ref(), r, m, "gains are r x m")?;
+    // K2 built from different (Lp2, Ld2) pairs may differ from the operator's in the last
+    // bits; the operator's K2 is the one applied.
     let diff = max_abs_diff(law.k2.as_ref(), op.k2());
-    if diff > 0.0 {
+    if diff.is_nan() || diff > K2_MATCH_TOL * crate::dense::max_abs(op.k2()).max(1.0) {
         return Err(CoreError::FeedbackGainMismatch { max_abs_diff: diff });
     }
     job.settings.validate()
@@ -513,7 +519,7 @@ impl<'j, 'a> Batch<'j, 'a> {
         for (k, x) in self.x0.iter_mut().enumerate() {
             let nominal = job.x0.map_or(0.0, |x0| x0[k]);
             *x = if p.x0_sigma > 0.0 {
-                nominal + p.x0_sigma * st.gauss.next()
+                nominal + p.x0_sigma * st.gauss.sample()
             } else {
                 nominal
             };
@@ -537,7 +543,7 @@ impl<'j, 'a> Batch<'j, 'a> {
         if p.noise_sigma > 0.0 {
             let noise = self.noise.col_as_slice_mut(c);
             for (d, v) in dst.iter_mut().zip(noise.iter_mut()) {
-                *v = p.noise_sigma * st.gauss.next();
+                *v = p.noise_sigma * st.gauss.sample();
                 *d -= *v;
             }
         }
@@ -735,14 +741,14 @@ impl<'j, 'a> Batch<'j, 'a> {
                 let floor = floor_factor * hist.3.max(v);
                 if v > floor || den > floor || !v.is_finite() {
                     let ratio = v / den;
-                    if !(ratio <= check.max_ratio) {
+                    if check.max_ratio.is_nan() || ratio > check.max_ratio {
                         check.max_ratio = ratio;
                     }
                     check.checked += 1;
-                    if ok && !(v <= rb * den * (1.0 + 1e-9) + floor) {
+                    if ok && (v.is_nan() || v > rb * den * (1.0 + 1e-9) + floor) {
                         check.violations += 1;
                     }
-                    if okp && !(v <= rbp * den * (1.0 + 1e-9) + floor) {
+                    if okp && (v.is_nan() || v > rbp * den * (1.0 + 1e-9) + floor) {
                         check.violations_paper += 1;
                     }
                 }

@@ -135,11 +135,11 @@ pub fn simulate_time_domain(sim: &Simulation<'_>) -> Result<Vec<SimulatedTrial>,
             // Algebraic loop: (I + D Kfb) e(i) = yd(i) - C x - D l.
             let rhs = Mat::from_fn(m, 1, |a, _| {
                 let mut v = sim.reference[(i, a)];
-                for k in 0..nx {
-                    v -= p.c()[(a, k)] * x[k];
+                for (k, xk) in x.iter().enumerate() {
+                    v -= p.c()[(a, k)] * xk;
                 }
-                for k in 0..r {
-                    v -= p.d()[(a, k)] * l[k];
+                for (k, lk) in l.iter().enumerate() {
+                    v -= p.d()[(a, k)] * lk;
                 }
                 v
             });
@@ -159,8 +159,8 @@ pub fn simulate_time_domain(sim: &Simulation<'_>) -> Result<Vec<SimulatedTrial>,
             let mut xn = vec![0.0; nx];
             for (a, xa) in xn.iter_mut().enumerate() {
                 let mut s = 0.0;
-                for k in 0..nx {
-                    s += p.a()[(a, k)] * x[k];
+                for (k, xk) in x.iter().enumerate() {
+                    s += p.a()[(a, k)] * xk;
                 }
                 for k in 0..r {
                     s += p.b()[(a, k)] * u[(i, k)];

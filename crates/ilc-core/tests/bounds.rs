@@ -307,8 +307,11 @@ proptest! {
         prop_assume!(x[x.len() - 1].abs() > 1e-6 * scale); // not yet at rounding level
         let one_term = law.ld1[(0, 0)] == 0.0;
         let (f1, f2, cond) = fit_recurrence(&x, one_term);
-        // Rounding in e_k(t_0) is ~1e-16 of its scale; the fit amplifies it by cond^2 at most.
-        let tol = 1e-13 * cond * cond;
+        // e_k(t_0) carries an absolute rounding error of a few eps times the run's scale (it is a
+        // difference S r - T w of large terms), so relative to the smallest |x_k| it is
+        // eps * scale / min|x_k|; the fit amplifies it by at most cond^2.
+        let min_x = x.iter().fold(f64::INFINITY, |s, v| s.min(v.abs()));
+        let tol = 1e-14 * cond * cond * (scale / min_x);
         prop_assume!(tol < 1e-6);
         prop_assert!((f1 - c1).abs() < tol * (1.0 + c1.abs()), "c1 {f1} vs {c1} (cond {cond})");
         prop_assert!((f2 - c2).abs() < tol * (1.0 + c2.abs()), "c2 {f2} vs {c2} (cond {cond})");

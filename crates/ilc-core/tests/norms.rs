@@ -58,7 +58,7 @@ fn p_to_infinity_tends_to_sup() {
     // No overflow for huge values and large p.
     let big = [1e300, 5e299, 1e-300];
     let v = lp_norm(&big, 1, 1.0, 50.0);
-    assert!(v.is_finite() && v >= 1e300 && v < 1.1e300);
+    assert!((1e300..1.1e300).contains(&v));
 }
 
 #[test]

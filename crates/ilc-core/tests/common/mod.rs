@@ -26,7 +26,7 @@ impl Rng {
         )
     }
     pub fn normal(&mut self) -> f64 {
-        self.0.next()
+        self.0.sample()
     }
     pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.1.next_f64()
@@ -35,7 +35,7 @@ impl Rng {
         (self.1.next_u64() % n as u64) as usize
     }
     pub fn mat(&mut self, r: usize, c: usize, scale: f64) -> Mat<f64> {
-        Mat::from_fn(r, c, |_, _| scale * self.0.next())
+        Mat::from_fn(r, c, |_, _| scale * self.0.sample())
     }
 }
 
