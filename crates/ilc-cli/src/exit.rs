@@ -12,6 +12,8 @@
 
 use std::process::ExitCode;
 
+use ilc_engine::EngineError;
+use ilc_store::StoreError;
 use ilc_study::{ShardError, StudyError};
 
 /// A documented exit status.
@@ -22,11 +24,9 @@ pub enum Exit {
     Ok = 0,
     /// 2: bad study file or command line.
     BadInput = 2,
-    /// 3: interrupted; what was finished is committed. Reserved for `run`.
-    #[allow(dead_code)]
+    /// 3: interrupted; what was finished is committed.
     Interrupted = 3,
-    /// 4: some jobs could not be run. Reserved for `run`.
-    #[allow(dead_code)]
+    /// 4: some jobs could not be run.
     JobFailures = 4,
     /// 70: internal error.
     Internal = 70,
@@ -57,6 +57,22 @@ pub fn classify(err: &anyhow::Error) -> Exit {
     for cause in err.chain() {
         if cause.is::<StudyError>() || cause.is::<ShardError>() || cause.is::<UsageError>() {
             return Exit::BadInput;
+        }
+        if let Some(e) = cause.downcast_ref::<StoreError>() {
+            return match e {
+                // The user pointed at the wrong folder or changed the study: fixable by the user.
+                StoreError::NotAResultsFolder { .. }
+                | StoreError::NoResults { .. }
+                | StoreError::StudyMismatch { .. }
+                | StoreError::SpecMismatch { .. } => Exit::BadInput,
+                _ => Exit::Io,
+            };
+        }
+        if let Some(e) = cause.downcast_ref::<EngineError>() {
+            return match e {
+                EngineError::KernelUnavailable(_) => Exit::BadInput,
+                EngineError::ThreadPool { .. } => Exit::Internal,
+            };
         }
         if cause.is::<std::io::Error>() {
             return Exit::Io;

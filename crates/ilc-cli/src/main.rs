@@ -5,6 +5,7 @@
 
 mod cmd;
 mod exit;
+mod records;
 
 use std::process::ExitCode;
 
@@ -30,6 +31,8 @@ enum Command {
     Check(cmd::check::Args),
     /// Show what a study expands to: jobs, trials, operators, memory and run-time estimates.
     Plan(cmd::plan::Args),
+    /// Run a study (or one shard) into a Parquet results folder; resumes what was committed.
+    Run(cmd::run::Args),
 }
 
 fn main() -> ExitCode {
@@ -49,6 +52,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Check(a) => cmd::check::run(a),
         Command::Plan(a) => cmd::plan::run(a),
+        Command::Run(a) => cmd::run::run(a),
     };
     match result {
         Ok(code) => code.into(),

@@ -1,0 +1,196 @@
+//! End-to-end tests of `ilc-sweep check` and `ilc-sweep plan`: output and exit codes.
+
+use std::path::PathBuf;
+
+use assert_cmd::Command;
+use predicates::prelude::*;
+
+fn minimal() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../studies/examples/minimal.toml")
+}
+
+fn cli() -> Command {
+    let mut c = Command::cargo_bin("ilc-sweep").unwrap();
+    for v in [
+        "SLURM_ARRAY_TASK_ID",
+        "SLURM_ARRAY_TASK_COUNT",
+        "SLURM_ARRAY_TASK_MIN",
+        "SLURM_ARRAY_TASK_MAX",
+    ] {
+        c.env_remove(v);
+    }
+    c
+}
+
+#[test]
+fn check_accepts_a_valid_study() {
+    cli()
+        .arg("check")
+        .arg(minimal())
+        .assert()
+        .code(0)
+        .stdout(predicate::str::contains("minimal.toml: ok (6 jobs)"));
+}
+
+#[test]
+fn check_rejects_a_bad_study_with_positions_and_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    let text = std::fs::read_to_string(minimal())
+        .unwrap()
+        .replace("horizon = 2.0", "horizon = 2.005");
+    std::fs::write(&bad, text).unwrap();
+    cli()
+        .arg("check")
+        .arg(minimal())
+        .arg(&bad)
+        .assert()
+        .code(2)
+        .stdout(predicate::str::contains("ok (6 jobs)"))
+        .stderr(predicate::str::contains(
+            "bad.toml:14:11: sampling.horizon: horizon 2.005 s is not a whole number of steps",
+        ));
+}
+
+#[test]
+fn check_of_a_missing_file_is_exit_2() {
+    cli()
+        .args(["check", "no/such/study.toml"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "no/such/study.toml: cannot read the study file",
+        ));
+}
+
+#[test]
+fn usage_errors_are_exit_2_and_help_is_exit_0() {
+    cli().assert().code(2);
+    cli().args(["check"]).assert().code(2);
+    cli().args(["frobnicate"]).assert().code(2);
+    cli()
+        .args(["--help"])
+        .assert()
+        .code(0)
+        .stdout(predicate::str::contains("Exit codes"));
+}
+
+#[test]
+fn plan_json_has_jobs_trials_and_operators() {
+    let out = cli()
+        .arg("plan")
+        .arg(minimal())
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["jobs"], 6);
+    assert_eq!(v["max_trials"], 6 * 20);
+    assert_eq!(v["max_trials_per_job"], 20);
+    assert_eq!(v["operators"], 2); // K2 = 0.1 for the fast law, 0 for p-type
+    assert!(v["memory_estimate_bytes"].as_u64().unwrap() > 0);
+    assert!(v["runtime_estimate_seconds"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn plan_text_names_the_estimate_basis() {
+    cli()
+        .arg("plan")
+        .arg(minimal())
+        .args(["--threads", "3", "--gflops", "2"])
+        .assert()
+        .code(0)
+        .stdout(predicate::str::contains("jobs            6"))
+        .stdout(predicate::str::contains("at 2 GFLOP/s x 3 thread(s)"));
+}
+
+#[test]
+fn plan_shards_add_up() {
+    let mut total = 0;
+    for i in 0..3 {
+        let out = cli()
+            .arg("plan")
+            .arg(minimal())
+            .args(["--json", "--shard", &format!("{i}/3")])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(0));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["shard"], format!("{i}/3"));
+        total += v["jobs"].as_u64().unwrap();
+    }
+    assert_eq!(total, 6);
+}
+
+#[test]
+fn bad_shards_are_exit_2() {
+    cli()
+        .arg("plan")
+        .arg(minimal())
+        .args(["--shard", "5/4"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "shard index 5 must be less than the count 4",
+        ));
+    cli()
+        .arg("plan")
+        .arg(minimal())
+        .args(["--shard", "0/0"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "the shard count must be at least 1",
+        ));
+    cli()
+        .arg("plan")
+        .arg(minimal())
+        .args(["--shard", "auto"])
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains(
+            "--shard auto needs a Slurm job array",
+        ));
+}
+
+#[test]
+fn shard_auto_reads_the_slurm_array() {
+    let out = cli()
+        .arg("plan")
+        .arg(minimal())
+        .args(["--json", "--shard", "auto"])
+        .env("SLURM_ARRAY_TASK_ID", "1")
+        .env("SLURM_ARRAY_TASK_COUNT", "2")
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["shard"], "1/2");
+}
+
+#[test]
+fn bad_estimate_flags_are_exit_2() {
+    cli()
+        .arg("plan")
+        .arg(minimal())
+        .args(["--gflops", "0"])
+        .assert()
+        .code(2);
+    cli()
+        .arg("plan")
+        .arg(minimal())
+        .args(["--threads", "0"])
+        .assert()
+        .code(2);
+}
