@@ -33,6 +33,8 @@ enum Command {
     Plan(cmd::plan::Args),
     /// Run a study (or one shard) into a Parquet results folder; resumes what was committed.
     Run(cmd::run::Args),
+    /// Summarise a results folder: outcomes, the theorem's condition, bound violations.
+    Summary(cmd::summary::Args),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +55,7 @@ fn main() -> ExitCode {
         Command::Check(a) => cmd::check::run(a),
         Command::Plan(a) => cmd::plan::run(a),
         Command::Run(a) => cmd::run::run(a),
+        Command::Summary(a) => cmd::summary::run(a),
     };
     match result {
         Ok(code) => code.into(),
