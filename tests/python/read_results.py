@@ -96,7 +96,8 @@ def main():
         check(js.field(name).type == ty, f"pyarrow jobs.{name}: {js.field(name).type}, expected {ty}")
     cs = pa_tables["curves"].schema
     check(cs.names == ["job_key", "trial"] + [f"err_{n}" for n in norms], f"curves columns {cs.names}")
-    check(pa_tables["signals"].schema.names[:3] == ["job_key", "trial", "t"], "signals columns")
+    if committed["signals"]:
+        check(pa_tables["signals"].schema.names[:3] == ["job_key", "trial", "t"], "signals columns")
 
     # --- pandas
     jobs_pd = pd.read_parquet(os.path.join(root, "jobs"))

@@ -308,3 +308,58 @@ fn a_commit_that_fails_after_its_commit_point_is_still_committed_and_finished_on
     assert!(!report.recovery.rolled_forward.is_empty());
     assert_eq!(counts(&dir), expected_counts(0..7));
 }
+
+#[test]
+fn the_writer_commits_by_itself_when_buffers_fill() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let opts = ilc_store::WriterOptions {
+        auto_commit_rows: 10,
+        ..small_options()
+    };
+    let (mut w, _) = ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, opts).unwrap();
+    for k in 0..25 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    assert!(w.pending_jobs() < 10, "{} jobs pending", w.pending_jobs());
+    let committed = w.committed_keys().len();
+    assert!(committed >= 16, "{committed}");
+    drop(w);
+    let (_w, report) = open(&dir);
+    assert_eq!(report.resumed_jobs, committed as u64);
+}
+
+#[test]
+fn summary_counts_match_the_rows() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    let recs: Vec<_> = (0..53).map(|k| record(k, SISO)).collect();
+    for r in &recs {
+        w.push(r.clone()).unwrap();
+    }
+    w.finish().unwrap();
+    let s = ResultsReader::open(&dir).unwrap().summary().unwrap();
+    let count =
+        |f: &dyn Fn(&ilc_store::JobRow) -> bool| recs.iter().filter(|r| f(&r.job)).count() as u64;
+    assert_eq!(s.jobs, 53);
+    assert_eq!(s.failed, count(&|j| j.error.is_some()));
+    assert_eq!(s.converged, count(&|j| j.error.is_none() && j.converged));
+    assert_eq!(
+        s.diverged,
+        count(&|j| j.error.is_none() && !j.converged && j.diverged)
+    );
+    assert_eq!(s.failed + s.converged + s.diverged + s.undecided, 53);
+    assert_eq!(s.theorem_holds, count(&|j| j.theorem_holds == Some(true)));
+    assert_eq!(s.theorem_unknown, count(&|j| j.theorem_holds.is_none()));
+    assert_eq!(
+        s.violations,
+        recs.iter()
+            .map(|r| u64::from(r.job.violations.unwrap_or(0)))
+            .sum::<u64>()
+    );
+    assert_eq!(s.by_termination.values().sum::<u64>(), 53);
+    assert_eq!(s.by_termination["ill_posed"], s.failed);
+    let text = s.to_string();
+    assert!(text.starts_with("53 jobs: "), "{text}");
+}
