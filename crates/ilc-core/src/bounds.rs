@@ -153,43 +153,46 @@ impl Bounds {
         let hat = |j: usize| markov_block(markov, m, lam + j);
 
         let kappa_k2: f64 = (1..nc)
-            .map(|j| inf_norm(mul(markov_block(markov, m, j), op.k2).as_ref()))
+            .map(|j| prod_norm(markov_block(markov, m, j), op.k2, None))
             .sum();
-        let kappa_of = |k: MatRef<'_, f64>| -> f64 {
-            (1..nc).map(|j| inf_norm(mul(hat(j), k).as_ref())).sum()
-        };
+        let kappa_of =
+            |k: MatRef<'_, f64>| -> f64 { (1..nc).map(|j| prod_norm(hat(j), k, None)).sum() };
         let kappa_k1 = kappa_of(law.k1.as_ref());
         let kappa_ld1 = kappa_of(law.ld1.as_ref());
 
         let inv_norm = inf_norm(op.feedthrough_inv);
         let rho_minus = 1.0 / inv_norm - kappa_k2;
         let rho_minus_paper = inf_norm(op.feedthrough) - kappa_k2;
-        let rho_1 = inf_norm(mul(hat(0), law.ld1.as_ref()).as_ref()) + kappa_ld1;
+        let rho_1 = prod_norm(hat(0), law.ld1.as_ref(), None) + kappa_ld1;
 
-        // The e_k operator Q: blocks q_j = ĥ_j K1 + (ĥ_j - ĥ_(j-1)) Kd / dt.
-        let q_block = |k1: MatRef<'_, f64>, j: usize| -> Mat<f64> {
-            let mut q = mul(hat(j), k1);
-            if let Some(kd) = &law.kd {
-                let hd = mul(hat(j), kd.as_ref());
-                let hp = if j > 0 {
-                    mul(hat(j - 1), kd.as_ref())
-                } else {
-                    Mat::zeros(hd.nrows(), hd.ncols())
-                };
-                q = Mat::from_fn(q.nrows(), q.ncols(), |a, b| {
-                    q[(a, b)] + (hd[(a, b)] - hp[(a, b)]) / dt
-                });
-            }
-            q
-        };
-        let rho_2_of = |k1: MatRef<'_, f64>| -> (f64, Mat<f64>) {
-            let q0 = q_block(k1, 0);
+        // The e_k operator Q: blocks q_j = ĥ_j (K1 + Kd/dt) - ĥ_(j-1) Kd/dt (ĥ_(-1) = 0).
+        let kd_dt = law
+            .kd
+            .as_ref()
+            .map(|kd| Mat::from_fn(kd.nrows(), kd.ncols(), |a, b| kd[(a, b)] / dt));
+        let rho_2_of = |k1: &Mat<f64>| -> (f64, Mat<f64>) {
+            let ka = match &kd_dt {
+                Some(kd) => Mat::from_fn(k1.nrows(), k1.ncols(), |a, b| k1[(a, b)] + kd[(a, b)]),
+                None => k1.clone(),
+            };
+            let kb = kd_dt
+                .as_ref()
+                .map(|kd| Mat::from_fn(kd.nrows(), kd.ncols(), |a, b| -kd[(a, b)]));
+            let q0 = mul(hat(0), ka.as_ref());
             let head = inf_norm(identity_minus(q0.as_ref()).as_ref());
-            let tail: f64 = (1..nc).map(|j| inf_norm(q_block(k1, j).as_ref())).sum();
+            let tail: f64 = (1..nc)
+                .map(|j| {
+                    prod_norm(
+                        hat(j),
+                        ka.as_ref(),
+                        kb.as_ref().map(|kb| (hat(j - 1), kb.as_ref())),
+                    )
+                })
+                .sum();
             (head + tail, q0)
         };
-        let (rho_2, q0) = rho_2_of(law.k1.as_ref());
-        let (rho_2_paper, _) = rho_2_of(law.k1_paper.as_ref());
+        let (rho_2, q0) = rho_2_of(&law.k1);
+        let (rho_2_paper, _) = rho_2_of(&law.k1_paper);
         let ratio = |num: f64, den: f64| if den > 0.0 { num / den } else { f64::INFINITY };
         let rho_bar = ratio(rho_1 + rho_2, rho_minus);
         let rho_bar_paper = ratio(rho_1 + rho_2_paper, rho_minus_paper);
@@ -243,6 +246,34 @@ impl Bounds {
         }
         out
     }
+}
+
+/// ||h k + h2 k2||_inf for small blocks, without allocating (`extra` = (h2, k2)).
+fn prod_norm(
+    h: MatRef<'_, f64>,
+    k: MatRef<'_, f64>,
+    extra: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
+) -> f64 {
+    let mut best = 0.0_f64;
+    for a in 0..h.nrows() {
+        let mut row = 0.0;
+        for b in 0..k.ncols() {
+            let mut v = 0.0;
+            for l in 0..h.ncols() {
+                v += h[(a, l)] * k[(l, b)];
+            }
+            if let Some((h2, k2)) = extra {
+                for l in 0..h2.ncols() {
+                    v += h2[(a, l)] * k2[(l, b)];
+                }
+            }
+            row += v.abs();
+        }
+        if row > best || row.is_nan() {
+            best = row;
+        }
+    }
+    best
 }
 
 /// int_0^T ||C e^(A t) B K||_inf dt by adaptive Gauss–Kronrod quadrature (relative tolerance 1e-10).

@@ -70,13 +70,130 @@ impl Norm {
     ///
     /// Non-finite samples give a non-finite result (NaN propagates as NaN, inf as inf).
     pub fn eval(&self, f: &[f64], m: usize, dt: f64) -> f64 {
+        self.eval_iter(f.chunks_exact(m).map(sample_max), dt)
+    }
+
+    /// The norm from the per-sample maxima a_i = max_j |f_j(t_i)| (see [`sample_maxima`]):
+    /// lets several norms share one pass over a signal.
+    pub fn eval_maxima(&self, a: &[f64], dt: f64) -> f64 {
+        self.eval_iter(a.iter().copied(), dt)
+    }
+
+    fn eval_iter<I: Iterator<Item = f64> + Clone>(&self, a: I, dt: f64) -> f64 {
         match *self {
-            Norm::Sup => sup_norm(f, m),
-            Norm::Lp(p) if p.is_infinite() => sup_norm(f, m),
-            Norm::Lp(p) => lp_norm(f, m, dt, p),
-            Norm::Lambda(l) => lambda_norm(f, m, dt, l),
+            Norm::Sup => max_of(a),
+            Norm::Lp(p) if p.is_infinite() => max_of(a),
+            Norm::Lp(p) => lp_of(a, dt, p),
+            Norm::Lambda(l) => {
+                let decay = (-l * dt).exp();
+                let mut w = 1.0;
+                let mut best = 0.0_f64;
+                let mut nan = false;
+                for (i, x) in a.enumerate() {
+                    // exp(-l t_i) recomputed exactly every 64 samples to bound drift.
+                    if i % 64 == 0 {
+                        w = (-l * dt * i as f64).exp();
+                    }
+                    let v = w * x;
+                    best = if v > best { v } else { best };
+                    nan |= v.is_nan();
+                    w *= decay;
+                }
+                if nan {
+                    f64::NAN
+                } else {
+                    best
+                }
+            }
         }
     }
+}
+
+/// Writes a_i = max_j |f_j(t_i)| for every sample of a sample-major signal into `out`
+/// (length N); NaN where a component is NaN.
+pub fn sample_maxima(f: &[f64], m: usize, out: &mut [f64]) {
+    if m == 1 {
+        for (o, v) in out.iter_mut().zip(f) {
+            *o = v.abs();
+        }
+    } else {
+        for (o, row) in out.iter_mut().zip(f.chunks_exact(m)) {
+            *o = sample_max(row);
+        }
+    }
+}
+
+fn max_of<I: Iterator<Item = f64>>(a: I) -> f64 {
+    // Select-based max (compiles to a vector max) with a separate NaN flag.
+    let mut best = 0.0_f64;
+    let mut nan = false;
+    for x in a {
+        best = if x > best { x } else { best };
+        nan |= x.is_nan();
+    }
+    if nan {
+        f64::NAN
+    } else {
+        best
+    }
+}
+
+/// Sum with four accumulators (breaks the floating-point add latency chain).
+fn sum4<I: Iterator<Item = f64>>(a: I) -> f64 {
+    let mut acc = [0.0_f64; 4];
+    for (i, x) in a.enumerate() {
+        acc[i & 3] += x;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
+/// x^p for x >= 0: integer p by repeated multiplication, half-integer p with one sqrt,
+/// otherwise `powf`.
+#[inline]
+fn pow_p(x: f64, p: f64, ip: Option<i32>, half: bool) -> f64 {
+    match ip {
+        Some(k) if half => x.powi(k) * x.sqrt(),
+        Some(k) => x.powi(k),
+        None => x.powf(p),
+    }
+}
+
+/// (sum a_i^p dt)^(1/p): summed directly, and again scaled by M = max a_i only when the
+/// direct sum overflows or underflows.
+fn lp_of<I: Iterator<Item = f64> + Clone>(a: I, dt: f64, p: f64) -> f64 {
+    let twice = 2.0 * p;
+    let (ip, half) = if p.fract() == 0.0 && p <= 64.0 {
+        (Some(p as i32), false)
+    } else if twice.fract() == 0.0 && p <= 64.0 {
+        (Some(p.floor() as i32), true)
+    } else {
+        (None, false)
+    };
+    let direct: f64 = if p == 1.0 {
+        sum4(a.clone())
+    } else if p == 2.0 {
+        sum4(a.clone().map(|x| x * x))
+    } else {
+        sum4(a.clone().map(|x| pow_p(x, p, ip, half)))
+    };
+    if direct.is_nan() {
+        return direct;
+    }
+    if direct.is_finite() && (direct > 1e-280 || direct == 0.0 && max_of(a.clone()) == 0.0) {
+        return if p == 1.0 {
+            direct * dt
+        } else if p == 2.0 {
+            (direct * dt).sqrt()
+        } else {
+            (direct * dt).powf(1.0 / p)
+        };
+    }
+    let big = max_of(a.clone());
+    if !big.is_finite() || big == 0.0 {
+        return big;
+    }
+    let s = sum4(a.map(|x| pow_p(x / big, p, ip, half)));
+    big * (s * dt).powf(1.0 / p)
 }
 
 /// max_j |f_j(t_i)| at sample i; NaN when any component is NaN.
@@ -97,57 +214,15 @@ fn sample_max(row: &[f64]) -> f64 {
 
 /// Sup norm max_i max_j |f_j(t_i)|.
 pub fn sup_norm(f: &[f64], m: usize) -> f64 {
-    let mut a = 0.0_f64;
-    for row in f.chunks_exact(m) {
-        let x = sample_max(row);
-        if x > a || x.is_nan() {
-            a = x;
-            if a.is_nan() {
-                return a;
-            }
-        }
-    }
-    a
+    max_of(f.chunks_exact(m).map(sample_max))
 }
 
-/// Lp norm (sum_i a_i^p dt)^(1/p), evaluated as M (sum (a_i/M)^p dt)^(1/p) with
-/// M = max a_i so that large p neither overflows nor underflows.
+/// Lp norm (sum_i a_i^p dt)^(1/p) with a_i = max_j |f_j(t_i)|, robust to overflow for large p.
 pub fn lp_norm(f: &[f64], m: usize, dt: f64, p: f64) -> f64 {
-    let big = sup_norm(f, m);
-    if !big.is_finite() || big == 0.0 {
-        return big;
-    }
-    let mut s = 0.0;
-    if p == 1.0 {
-        for row in f.chunks_exact(m) {
-            s += sample_max(row);
-        }
-        return s * dt;
-    }
-    if p == 2.0 {
-        for row in f.chunks_exact(m) {
-            let x = sample_max(row) / big;
-            s += x * x;
-        }
-    } else {
-        for row in f.chunks_exact(m) {
-            s += (sample_max(row) / big).powf(p);
-        }
-    }
-    big * (s * dt).powf(1.0 / p)
+    Norm::Lp(p).eval(f, m, dt)
 }
 
 /// Lambda norm max_i exp(-lambda t_i) max_j |f_j(t_i)|, t_i = i dt.
 pub fn lambda_norm(f: &[f64], m: usize, dt: f64, lambda: f64) -> f64 {
-    let mut a = 0.0_f64;
-    for (i, row) in f.chunks_exact(m).enumerate() {
-        let x = (-lambda * dt * i as f64).exp() * sample_max(row);
-        if x > a || x.is_nan() {
-            a = x;
-            if a.is_nan() {
-                return a;
-            }
-        }
-    }
-    a
+    Norm::Lambda(lambda).eval(f, m, dt)
 }

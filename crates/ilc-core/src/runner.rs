@@ -16,7 +16,7 @@ use crate::dense::max_abs_diff;
 use crate::error::CoreError;
 use crate::kernel::{DenseLifted, TrialKernel};
 use crate::law::{E0Convention, Law, NormalisedLaw};
-use crate::norm::{sup_norm, Norm};
+use crate::norm::{sample_maxima, Norm};
 use crate::operator::Operator;
 use crate::rng::Gaussian;
 use faer::{Mat, MatRef, Par};
@@ -442,6 +442,11 @@ struct JobState {
     outcome: JobOutcome,
     /// For each ratio check: (index into recorded norms, ||e_{k-1}||, ||e_k||, max seen).
     ratio_hist: Vec<(usize, f64, f64, f64)>,
+    /// Row-major r x m gains [Ld1, K1, Kd / dt (PD only)], flattened once per job.
+    gains: Vec<f64>,
+    /// Recorded norm that equals the sup norm / the tolerance norm, if any (reused, not recomputed).
+    sup_idx: Option<usize>,
+    tol_idx: Option<usize>,
 }
 
 /// Jobs of one group advancing together; columns of every buffer are jobs.
@@ -466,6 +471,8 @@ struct Batch<'j, 'a> {
     noise: Mat<f64>,
     /// Scratch: the true error of one job; the x0 draw.
     etrue: Vec<f64>,
+    /// Scratch: per-sample maxima of one job's true error.
+    amax: Vec<f64>,
     x0: Vec<f64>,
     /// Batch column -> job index in `jobs`.
     col_job: Vec<usize>,
@@ -501,6 +508,7 @@ impl<'j, 'a> Batch<'j, 'a> {
             sr: Mat::zeros(if raw { 0 } else { n * m }, j),
             noise: Mat::zeros(if raw && any_noise { n * m } else { 0 }, j),
             etrue: vec![0.0; n * m],
+            amax: vec![0.0; n],
             x0: vec![0.0; nx],
             col_job: (0..j).collect(),
             active: j,
@@ -551,7 +559,6 @@ impl<'j, 'a> Batch<'j, 'a> {
 
     fn run(mut self, op: &Operator, kernel: &mut dyn TrialKernel, par: Par) -> Vec<JobOutcome> {
         let (n, m, r) = (self.n, self.m, self.r);
-        let nm = n * m;
         let nr = n * r;
         // Trial 1: open loop with the initial input.
         for c in 0..self.active {
@@ -584,6 +591,10 @@ impl<'j, 'a> Batch<'j, 'a> {
         );
         self.after_trial(1);
 
+        let k2m = op.k2();
+        let k2_flat: Vec<f64> = (0..r)
+            .flat_map(|k| (0..m).map(move |a| k2m[(k, a)]))
+            .collect();
         let mut trial = 1;
         while self.active > 0 {
             trial += 1;
@@ -610,17 +621,25 @@ impl<'j, 'a> Batch<'j, 'a> {
                     par,
                 );
             }
-            // u_{k+1} = w + K2 e_{k+1}.
-            let k2 = op.k2();
+            // u_{k+1} = w + K2 e_{k+1} (K2 flattened row-major once per run).
+            let k2 = &k2_flat;
             for c in 0..j {
                 let w = &self.wr.col_as_slice(c)[..nr];
                 let e = self.e_new.col_as_slice(c);
                 let u = self.u.col_as_slice_mut(c);
+                if m == 1 && r == 1 {
+                    let g = k2[0];
+                    for ((ui, wi), ei) in u.iter_mut().zip(w).zip(e) {
+                        *ui = wi + g * ei;
+                    }
+                    continue;
+                }
                 for i in 0..n {
+                    let ei = &e[i * m..(i + 1) * m];
                     for k in 0..r {
                         let mut s = w[i * r + k];
-                        for a in 0..m {
-                            s += k2[(k, a)] * e[i * m + a];
+                        for (a, ea) in ei.iter().enumerate() {
+                            s += k2[k * m + a] * ea;
                         }
                         u[i * r + k] = s;
                     }
@@ -628,7 +647,6 @@ impl<'j, 'a> Batch<'j, 'a> {
             }
             self.after_trial(trial);
         }
-        let _ = nm;
         self.states.into_iter().map(|s| s.outcome).collect()
     }
 
@@ -636,8 +654,8 @@ impl<'j, 'a> Batch<'j, 'a> {
     /// `e_prev`/`e_cur` hold the measured errors of trials k-1 and k.
     fn learning_input(&mut self, c: usize, trial: usize) {
         let (n, m, r, lam) = (self.n, self.m, self.r, self.lam);
-        let job = self.jobs[self.col_job[c]];
-        let law = job.law;
+        let ji = self.col_job[c];
+        let job = self.jobs[ji];
         let u = self.u.col_as_slice(c);
         let ecur = self.e_cur.col_as_slice(c);
         // For the first update e_0 is given by the convention.
@@ -646,32 +664,56 @@ impl<'j, 'a> Batch<'j, 'a> {
         } else {
             self.e_prev.col_as_slice(c)
         };
-        let e0_zero = trial == 2 && job.settings.e0 == E0Convention::Zero;
-        let kd = law.kd.as_ref();
-        let inv_dt = 1.0 / self.dt;
+        let use_prev = !(trial == 2 && job.settings.e0 == E0Convention::Zero);
+        let g = &self.states[ji].gains;
+        let rm = r * m;
+        let (ld1, k1, kd) = (&g[..rm], &g[rm..2 * rm], &g[2 * rm..]);
+        let has_kd = !kd.is_empty();
         let w = &mut self.wr.col_as_slice_mut(c)[..n * r];
-        for i in 0..n {
+        w.copy_from_slice(u);
+        if m == 1 && r == 1 {
+            let (l, k, d) = (ld1[0], k1[0], if has_kd { kd[0] } else { 0.0 });
+            for (i, wi) in w.iter_mut().enumerate().take(n - lam) {
+                let src = i + lam;
+                let ek = ecur[src];
+                let mut s = k * ek;
+                if use_prev {
+                    s += l * eprev[src];
+                }
+                if has_kd {
+                    let before = if src > 0 { ecur[src - 1] } else { 0.0 };
+                    s += d * (ek - before);
+                }
+                *wi += s;
+            }
+            return;
+        }
+        for i in 0..n - lam {
             let src = i + lam;
+            let ec = &ecur[src * m..(src + 1) * m];
+            let ep = &eprev[src * m..(src + 1) * m];
             for k in 0..r {
-                let mut s = u[i * r + k];
-                if src < n {
+                let row = k * m;
+                let mut s = 0.0;
+                for a in 0..m {
+                    s += k1[row + a] * ec[a];
+                }
+                if use_prev {
                     for a in 0..m {
-                        let ek = ecur[src * m + a];
-                        if !e0_zero {
-                            s += law.ld1[(k, a)] * eprev[src * m + a];
-                        }
-                        s += law.k1[(k, a)] * ek;
-                        if let Some(kd) = kd {
-                            let before = if src > 0 {
-                                ecur[(src - 1) * m + a]
-                            } else {
-                                0.0
-                            };
-                            s += kd[(k, a)] * (ek - before) * inv_dt;
-                        }
+                        s += ld1[row + a] * ep[a];
                     }
                 }
-                w[i * r + k] = s;
+                if has_kd {
+                    for a in 0..m {
+                        let before = if src > 0 {
+                            ecur[(src - 1) * m + a]
+                        } else {
+                            0.0
+                        };
+                        s += kd[row + a] * (ec[a] - before);
+                    }
+                }
+                w[i * r + k] += s;
             }
         }
     }
@@ -700,12 +742,15 @@ impl<'j, 'a> Batch<'j, 'a> {
             } else {
                 emeas
             };
+            // Per-sample maxima once; every norm of this trial reads them.
+            sample_maxima(etrue, m, &mut self.amax);
+            let amax = &self.amax;
             let ucol = self.u.col_as_slice(c);
             let st = &mut self.states[ji];
             let out = &mut st.outcome;
             out.trials_run = trial;
             for (k, norm) in s.recorded_norms.iter().enumerate() {
-                let v = norm.eval(etrue, m, dt);
+                let v = norm.eval_maxima(amax, dt);
                 out.curves[k].push(v);
                 out.final_norms[k] = v;
                 if v < out.best_norms[k] {
@@ -713,9 +758,9 @@ impl<'j, 'a> Batch<'j, 'a> {
                     out.best_trials[k] = trial;
                 }
             }
-            out.uncontrollable_error_sup = sup_norm(&etrue[..lam * m], m);
-            let ctrl = &etrue[lam * m..];
-            out.controllable_error_sup = sup_norm(ctrl, m);
+            out.uncontrollable_error_sup = Norm::Sup.eval_maxima(&amax[..lam], dt);
+            let ctrl = &amax[lam..];
+            out.controllable_error_sup = Norm::Sup.eval_maxima(ctrl, dt);
             if lam > 0 && out.uncontrollable_error_sup != 0.0 {
                 out.bound_check_applicable = false;
             }
@@ -730,7 +775,7 @@ impl<'j, 'a> Batch<'j, 'a> {
                 let v = if lam == 0 {
                     out.curves[hist.0][trial - 1]
                 } else {
-                    check.norm.eval(ctrl, m, dt)
+                    check.norm.eval_maxima(ctrl, dt)
                 };
                 if trial == 1 {
                     // ||e_0|| := ||e_1|| (for e_0 = 0 the max is ||e_1|| as well).
@@ -776,7 +821,10 @@ impl<'j, 'a> Batch<'j, 'a> {
                 }
             }
             // Stop rules: divergence, tolerance, trial budget.
-            let sup = sup_norm(etrue, m);
+            let sup = match st.sup_idx {
+                Some(k) => out.curves[k][trial - 1],
+                None => Norm::Sup.eval_maxima(amax, dt),
+            };
             let u_finite = ucol.iter().all(|x| x.is_finite());
             let mut stop = None;
             if !sup.is_finite() || !u_finite {
@@ -784,7 +832,10 @@ impl<'j, 'a> Batch<'j, 'a> {
             } else if sup > s.divergence_threshold {
                 stop = Some(Termination::DivergedThreshold { trial });
             } else {
-                let tol_value = s.tolerance_norm.eval(etrue, m, dt);
+                let tol_value = match st.tol_idx {
+                    Some(k) => out.curves[k][trial - 1],
+                    None => s.tolerance_norm.eval_maxima(amax, dt),
+                };
                 if tol_value <= s.tolerance && out.trials_to_tol.is_none() {
                     out.trials_to_tol = Some(trial);
                     out.converged = true;
@@ -887,9 +938,33 @@ fn new_state(op: &Operator, job: &JobInput<'_>, kernel: &'static str) -> JobStat
             e: Mat::zeros(n, m),
         })
         .collect();
+    let law = job.law;
+    let flat = |k: &Mat<f64>, scale: f64| {
+        let mut v = Vec::with_capacity(r * m);
+        for i in 0..r {
+            for j in 0..m {
+                v.push(scale * k[(i, j)]);
+            }
+        }
+        v
+    };
+    let mut gains = flat(&law.ld1, 1.0);
+    gains.extend(flat(&law.k1, 1.0));
+    if let Some(kd) = &law.kd {
+        gains.extend(flat(kd, 1.0 / op.dt()));
+    }
+    let is_sup = |n: &Norm| matches!(n, Norm::Sup) || matches!(n, Norm::Lp(p) if p.is_infinite());
+    let sup_idx = s.recorded_norms.iter().position(is_sup);
+    let tol_idx = s
+        .recorded_norms
+        .iter()
+        .position(|n| *n == s.tolerance_norm || (is_sup(n) && is_sup(&s.tolerance_norm)));
     JobState {
         gauss: Gaussian::new(job.seed),
         outcome,
         ratio_hist,
+        gains,
+        sup_idx,
+        tol_idx,
     }
 }
