@@ -38,6 +38,8 @@ pub(crate) struct BoundsData<'a> {
     pub(crate) k2: MatRef<'a, f64>,
     pub(crate) feedthrough: MatRef<'a, f64>,
     pub(crate) feedthrough_inv: MatRef<'a, f64>,
+    /// Cache of int_0^T |C e^(At) B| dt for SISO continuous sources (per operator).
+    pub(crate) unit_kernel_integral: Option<&'a std::sync::OnceLock<f64>>,
 }
 
 /// All bound quantities of one (operator, law).
@@ -139,6 +141,7 @@ impl Bounds {
             k2: law.k2.as_ref(),
             feedthrough: p.feedthrough.as_ref(),
             feedthrough_inv: p.feedthrough_inv.as_ref(),
+            unit_kernel_integral: None,
         };
         Ok(Self::from_data(&data, law, continuous))
     }
@@ -235,7 +238,21 @@ impl Bounds {
         if continuous {
             if let Some(cp) = op.plant.continuous_source() {
                 let horizon = (n - 1) as f64 * dt;
-                let kc = |k: MatRef<'_, f64>| continuous_kappa(cp.a(), cp.b(), cp.c(), k, horizon);
+                // SISO: ||C e^(At) B K|| = |K| |C e^(At) B|, one integral (cached per operator).
+                let siso = cp.n_inputs() == 1 && cp.n_outputs() == 1;
+                let unit = || kernel_integral(cp.a(), cp.c(), cp.b(), horizon);
+                let base = if siso {
+                    Some(match op.unit_kernel_integral {
+                        Some(cell) => *cell.get_or_init(unit),
+                        None => unit(),
+                    })
+                } else {
+                    None
+                };
+                let kc = |k: MatRef<'_, f64>| match base {
+                    Some(b) => b * k[(0, 0)].abs(),
+                    None => continuous_kappa(cp.a(), cp.b(), cp.c(), k, horizon),
+                };
                 out.kappa_k2_continuous = Some(kc(op.k2));
                 out.kappa_k1_continuous = Some(kc(law.k1.as_ref()));
                 out.kappa_ld1_continuous = Some(kc(law.ld1.as_ref()));

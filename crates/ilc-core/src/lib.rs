@@ -8,6 +8,34 @@
 //! time-domain simulator, and the one-job runner with its batched (one GEMM per trial)
 //! form behind an explicit kernel seam. No I/O, no threads.
 //!
+//! # Conventions (where ilc-math.md leaves a choice)
+//!
+//! - **Signals** are N x m matrices (row = sample) at the API; lifted vectors inside are
+//!   sample-major (entry `i m + j` = channel j at sample i). N = round(T/dt) + 1
+//!   ([`samples_for_horizon`]).
+//! - **Trials**: trial 1 runs the initial input open loop (e_1 is the same for every law);
+//!   trials k+1 >= 2 use the normalised law with current-trial feedback, solved exactly
+//!   through T = (I + G K2)^-1 G. e_0 is [`E0Convention::RepeatFirst`] (e_0 := e_1) by default.
+//! - **Lead** lam: the learning terms read e(i + lam) (zero past the horizon); the current-trial
+//!   feedback K2 e_{k+1}(i) is never shifted. [`Lead::Auto`] uses the relative degree found in
+//!   the Markov parameters ([`markov::RELATIVE_DEGREE_TOL`]).
+//! - **PD-type**: Lp = Lp1, Ld = Ld1, derivative = backward difference of the shifted error,
+//!   (e(i+lam) - e(i+lam-1)) / dt with e(-1) := 0; see [`Law::PdType`].
+//! - **Ill-posed** current-trial loop: ||(I + D K2)^-1|| (1 + ||D K2||) above
+//!   [`operator::FEEDTHROUGH_CONDITION_LIMIT`] = 1e12 is [`CoreError::SingularFeedthrough`].
+//! - **Bounds** ([`Bounds`]): Theorem 1 for lam = 0 with the valid MIMO lower bound
+//!   1/||(I + D K2)^-1||; for lam > 0 the same construction on the controllable samples
+//!   (Markov blocks shifted by lam), exact when the error on the first lam samples is zero.
+//!   The runner's theorem check uses controllable-sample norms, a relative slack of 1e-9 and an
+//!   absolute rounding floor of 8 N eps times the largest norm seen ([`RatioCheck`]).
+//! - **Perturbations** ([`Perturbation`]): x0 is redrawn every trial around the nominal x0;
+//!   measurement noise enters the error the law and the feedback see, the reported norms are of
+//!   the true error yd - y. Each job draws from its own [`SplitMix64`]-based [`Gaussian`] seeded
+//!   with the job's seed, so draws do not depend on batching.
+//! - **Batching**: jobs sharing an [`Operator`] (same plant, N, lead, K2 within
+//!   [`runner::K2_MATCH_TOL`]) advance together with one GEMM per trial; results equal
+//!   [`run_job`]'s to round-off (the GEMM's blocking differs between one column and many).
+//!
 //! ```
 //! use ilc_core::*;
 //!
@@ -30,6 +58,8 @@
 //! assert!(outcome.bounds.spectral_radius < 1.0);
 //! # Ok::<(), CoreError>(())
 //! ```
+
+#![warn(missing_docs)]
 
 mod dense;
 

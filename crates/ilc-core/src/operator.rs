@@ -46,6 +46,7 @@ pub struct Operator {
     feedthrough: Mat<f64>,
     feedthrough_inv: Mat<f64>,
     feedthrough_condition: f64,
+    unit_kernel_integral: std::sync::OnceLock<f64>,
 }
 
 impl Operator {
@@ -100,6 +101,7 @@ impl Operator {
             feedthrough,
             feedthrough_inv,
             feedthrough_condition,
+            unit_kernel_integral: std::sync::OnceLock::new(),
         })
     }
 
@@ -198,6 +200,7 @@ impl Operator {
             k2: self.k2.as_ref(),
             feedthrough: self.feedthrough.as_ref(),
             feedthrough_inv: self.feedthrough_inv.as_ref(),
+            unit_kernel_integral: Some(&self.unit_kernel_integral),
         }
     }
 }

@@ -97,14 +97,8 @@ pub fn simulate_time_domain(sim: &Simulation<'_>) -> Result<Vec<SimulatedTrial>,
                 }
             } else {
                 let prev = &out[trial - 2];
-                let prev2 = if trial >= 3 {
-                    &out[trial - 3]
-                } else {
-                    match sim.e0 {
-                        E0Convention::RepeatFirst => &out[0],
-                        E0Convention::Zero => &out[0], // handled below by `e0_zero`
-                    }
-                };
+                // Trial k-1; for the first update (trial 2) e_0 is e_1 or zero by convention.
+                let prev2 = if trial >= 3 { &out[trial - 3] } else { &out[0] };
                 let e0_zero = trial == 2 && sim.e0 == E0Convention::Zero;
                 let j = (i + lam) as isize;
                 for (k, lk) in l.iter_mut().enumerate() {

@@ -573,6 +573,15 @@ fn discrete_kappa_tends_to_the_continuous_integral() {
             let ns = samples_for_horizon(1.0, dt).unwrap();
             let b = Bounds::for_plant(&cp.zoh(dt).unwrap(), ns, Lead::Auto, &law, true).unwrap();
             kc = b.kappa_k2_continuous.unwrap();
+            // The SISO shortcut |K| int |C e^(At) B| equals the general integrand.
+            let direct = bounds::continuous_kappa(
+                cp.a(),
+                cp.b(),
+                cp.c(),
+                law.k2.as_ref(),
+                (ns - 1) as f64 * dt,
+            );
+            assert!((direct - kc).abs() <= 1e-9 * kc, "{direct} vs {kc}");
             let gap = kc - b.kappa_k2;
             assert!(
                 gap >= -1e-9 * kc,
