@@ -645,3 +645,94 @@ fn pd_condition_discrete_tends_to_note_2() {
     // |1 - C B Ld| = |1 - 2 * 0.3| = 0.4 is the head of Note 2.
     assert!(note2 > 0.4 && prev < 1e-3 * note2, "{note2} {prev}");
 }
+
+/// The lam > 0 extension of the bound (Markov blocks shifted by the lead, norms on the
+/// controllable samples) holds for every trial when the error on the first lam samples is zero.
+#[test]
+fn extended_bound_holds_with_lead_one() {
+    use faer::linalg::solvers::DenseSolveCore;
+    let mut found = 0;
+    let mut tightest = 0.0_f64;
+    for seed in 0..300u64 {
+        let mut rng = common::Rng::new(seed + 9000);
+        let m = 1 + rng.below(2);
+        // n >= m so that h_1 = C B can be invertible (n = 1 < m = 2 gives a rank-one h_1).
+        let order = m + rng.below(2);
+        let rho = rng.uniform(0.0, 0.5);
+        let plant = random_plant(&mut rng, order, m, m, 1, rho, 0.05);
+        let n_samples = 10 + rng.below(21);
+        let h1 = markov_parameters(&plant, 2)
+            .as_ref()
+            .submatrix(m, 0, m, m)
+            .to_owned();
+        let h1inv = h1.partial_piv_lu().inverse();
+        if max_abs(&h1inv) > 1e3 {
+            continue;
+        }
+        let (f1, fd, f2) = (
+            rng.uniform(0.5, 1.2),
+            rng.uniform(-0.1, 0.1),
+            rng.uniform(-0.05, 0.05),
+        );
+        let g = |f: f64| Gain::Matrix(Mat::from_fn(m, m, |i, j| f * h1inv[(i, j)]));
+        let gains = Gains {
+            lp1: g(f1),
+            ld1: g(fd),
+            lp2: g(f2),
+            ld2: Gain::Matrix(Mat::zeros(m, m)),
+        };
+        let law = Law::Fast.normalise(&gains, m, m).unwrap();
+        let Ok(op) = Operator::new(&plant, n_samples, Lead::Auto, &law.k2) else {
+            continue;
+        };
+        let b = op.bounds(&law);
+        if op.lead() != 1 || !b.theorem_holds {
+            continue;
+        }
+        found += 1;
+        // yd(0) = 0 = free response at x0 = 0: the uncontrollable error is zero.
+        let yd = Mat::from_fn(n_samples, m, |i, j| {
+            if i == 0 {
+                0.0
+            } else {
+                (0.3 * i as f64 + j as f64).sin()
+            }
+        });
+        let settings = RunSettings {
+            recorded_norms: THEOREM_NORMS.to_vec(),
+            record_signals_trials: vec![],
+            ..record_all(25)
+        };
+        let out = run_job(
+            &op,
+            &JobInput {
+                reference: yd.as_ref(),
+                initial_input: None,
+                x0: None,
+                law: &law,
+                settings: &settings,
+                seed,
+            },
+        );
+        assert_eq!(out.uncontrollable_error_sup, 0.0);
+        assert!(out.bound_check_applicable);
+        for curve in &out.curves {
+            let scale = curve.iter().cloned().fold(0.0, f64::max);
+            for t in 1..curve.len() {
+                let den = curve[t - 1].max(if t >= 2 { curve[t - 2] } else { curve[0] });
+                assert!(
+                    curve[t] <= b.rho_bar * den * (1.0 + 1e-9) + 1e-13 * scale,
+                    "seed {seed}, trial {}: {} > {} * {den}; m {m}, N {n_samples}, {b:?}, curve {:?}",
+                    t + 1,
+                    curve[t],
+                    b.rho_bar,
+                    &curve[..4]
+                );
+            }
+        }
+        assert_eq!(out.violations, 0);
+        tightest = tightest.max(out.max_ratio / b.rho_bar);
+    }
+    eprintln!("lead-1 extension: {found}/300 cases satisfy the condition; largest ratio / rho_bar = {tightest:.4}");
+    assert!(found >= 50, "{found}");
+}
