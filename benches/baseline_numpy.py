@@ -439,6 +439,11 @@ def run_sweep(args, setup: Setup, grid: dict, method: str):
         if args.workers > 1 and len(tasks) > 1:
             import multiprocessing as mp
 
+            try:
+                import threadpoolctl  # noqa: F401  (fail here, not inside a worker's initializer)
+            except ImportError:
+                raise SystemExit("--workers > 1 needs threadpoolctl: pip install -r tests/python-requirements.txt")
+
             with mp.get_context("fork").Pool(args.workers, initializer=_init_worker) as pool:
                 results = pool.map(_worker, range(len(tasks)), chunksize=1)
         else:
@@ -573,8 +578,8 @@ def self_check(args, setup: Setup, grid: dict, res: dict | None):
     dt = setup.dt
     Ad_cf = np.array([[math.exp(-2 * dt), math.exp(dt) - math.exp(-2 * dt)], [0.0, math.exp(dt)]])
     Bd_cf = np.array([[(1 - math.exp(-2 * dt)) / 2], [0.0]])
-    zoh_err = max(np.max(np.abs(setup.Ad - Ad_cf) / np.maximum(np.abs(Ad_cf), 1e-300 + np.abs(Ad_cf).max())),
-                  np.max(np.abs(setup.Bd - Bd_cf)) / np.abs(Bd_cf).max())
+    zoh_err = max(np.max(np.abs(setup.Ad - Ad_cf)) / np.max(np.abs(Ad_cf)),  # normwise relative
+                  np.max(np.abs(setup.Bd - Bd_cf)) / np.max(np.abs(Bd_cf)))
     report["zoh_vs_closed_form"] = float(zoh_err)
     # Markov parameters of E3: h_j = (1 - e^{-2dt}) e^{-2dt (j-1)}.
     j = np.arange(1, setup.N)
@@ -726,9 +731,11 @@ def parse_args(argv=None):
     p.add_argument("--method", choices=("lifted", "lfilter"), default="lifted", help="batched kernel")
     p.add_argument("--update", choices=("error", "input"), default="error",
                    help="error: e_{k+1} = e_k - T(..) (default); input: the documented w/u form")
-    p.add_argument("--workers", type=int, default=1,
-                   help="processes (default 1; with 1 the lifted GEMM still uses all BLAS threads)")
-    p.add_argument("--chunk", type=int, default=10000, help="max jobs per batch (default 10000)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes, one BLAS thread each (default: the CPU count); with 1 the lifted GEMM uses "
+                        "all of OpenBLAS's threads")
+    p.add_argument("--chunk", type=int, default=250,
+                   help="max jobs per batch (default 250: the arrays stay in cache; faster than one big batch)")
     p.add_argument("--repeat", type=int, default=1,
                    help="run the whole sweep R times and report the fastest (default 1)")
     p.add_argument("--jobs-slice", type=int, default=None, metavar="K", help="run only the first K jobs")

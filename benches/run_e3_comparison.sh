@@ -13,7 +13,7 @@
 #   REPEAT         alternating baseline/engine runs; the fastest of each is reported (default 3)
 #   COMPARE_SLICE  compare only the baseline's first K jobs (default: all)
 #   STUDY, ENGINE_OUT, BASE_OUT  study file and output directories (defaults below)
-#   BASELINE_ARGS  extra/overriding baseline options (default: the faster configuration measured on 2 cores)
+#   BASELINE_ARGS  one baseline configuration to time instead of the two default ones (lifted and lfilter)
 #
 # Exit status: 0 both ran and agree; 1 a check failed (self-check, engine error, comparison); 2 the engine is
 # not available (not built, or `run` produced no results), the baseline figures are still printed.
@@ -28,8 +28,14 @@ REPEAT=${REPEAT:-3}
 COMPARE_SLICE=${COMPARE_SLICE:-}
 # The grid and conventions, which studies/bench-e3.toml must match (see benches/README.md):
 GRID_ARGS=(--lp1 0.0:0.6:100 --ld1 0.0:0.2:100 --lp2 0.2 --ld2 0.1 --dt 0.01 --horizon 2.0 --trials 50 --e0 e1)
-# The faster baseline configuration on this 2-core machine (benches/README.md has the measurements).
-read -r -a EXTRA <<<"${BASELINE_ARGS:---method lifted --update error --workers 2 --chunk 250}"
+# The baseline configurations timed each round (the faster one is the baseline; both are printed). Measured
+# on this 2-core machine (benches/README.md): the lifted GEMM kernel split over 2 processes is fastest on a quiet
+# machine; the lfilter kernel (no BLAS threads) degrades less when other work shares the cores.
+if [ -z "${BASELINE_ARGS:-}" ]; then
+  CONFIGS=("--method lifted --update error --workers 2 --chunk 250" "--method lfilter --update error --workers 2 --chunk 250")
+else
+  CONFIGS=("$BASELINE_ARGS")
+fi
 
 now() { date +%s.%N; }
 fmt() { python3 -c 'import sys; print(f"{float(sys.argv[1]):,.0f}")' "$1"; }
@@ -72,23 +78,28 @@ fi
 
 # ---------------------------------------------------------------- baseline self-check (untimed)
 echo "== baseline self-check (batched kernels vs per-sample state-space recursion, 1e-9 relative)"
+read -r -a EXTRA <<<"${CONFIGS[0]}"
 if ! "$PY" benches/baseline_numpy.py "${GRID_ARGS[@]}" "${EXTRA[@]}" --self-check --no-write --out "$BASE_OUT"; then
   echo "FAIL: baseline self-check" >&2
   exit 1
 fi
 
 # ---------------------------------------------------------------- timed runs, alternating
-base_int=() base_wall=() eng_wall=()
+declare -A base_int base_wall
+eng_wall=()
 base_trials=0 eng_trials=0 engine_ran=0
 for ((r = 1; r <= REPEAT; r++)); do
-  echo "== run $r/$REPEAT: baseline"
-  t0=$(now)
-  json=$("$PY" benches/baseline_numpy.py "${GRID_ARGS[@]}" "${EXTRA[@]}" --json --out "$BASE_OUT")
-  t1=$(now)
-  echo "   $json"
-  base_int+=("$("$PY" -c 'import json,sys; print(json.loads(sys.argv[1])["seconds"])' "$json")")
-  base_trials=$("$PY" -c 'import json,sys; print(json.loads(sys.argv[1])["trials"])' "$json")
-  base_wall+=("$(python3 -c "print($t1 - $t0)")")
+  for ((c = 0; c < ${#CONFIGS[@]}; c++)); do
+    read -r -a EXTRA <<<"${CONFIGS[c]}"
+    echo "== run $r/$REPEAT: baseline ${CONFIGS[c]}"
+    t0=$(now)
+    json=$("$PY" benches/baseline_numpy.py "${GRID_ARGS[@]}" "${EXTRA[@]}" --json --out "$BASE_OUT")
+    t1=$(now)
+    echo "   $json"
+    base_int[$c]="${base_int[$c]:-} $("$PY" -c 'import json,sys; print(json.loads(sys.argv[1])["seconds"])' "$json")"
+    base_wall[$c]="${base_wall[$c]:-} $(python3 -c "print($t1 - $t0)")"
+    base_trials=$("$PY" -c 'import json,sys; print(json.loads(sys.argv[1])["trials"])' "$json")
+  done
 
   if [ -n "$BIN" ]; then
     echo "== run $r/$REPEAT: engine: $BIN run $STUDY --fresh --out $ENGINE_OUT"
@@ -134,14 +145,23 @@ print(pq.read_metadata(p + ".parquet").num_rows if os.path.isfile(p + ".parquet"
 done
 
 # ---------------------------------------------------------------- report
-bi=$(min "${base_int[@]}")
-bw=$(min "${base_wall[@]}")
-b_tps=$(python3 -c "print($base_trials / $bi)")
-b_tps_wall=$(python3 -c "print($base_trials / $bw)")
 echo
-echo "== bench-e3 on $(nproc) cores, best of $REPEAT"
-echo "baseline (NumPy, ${EXTRA[*]}): $base_trials trials in ${bi}s in-process -> $(fmt "$b_tps") trials/s" \
-  "(process wall ${bw}s incl. interpreter and imports -> $(fmt "$b_tps_wall") trials/s)"
+echo "== bench-e3 on $(nproc) cores, best of $REPEAT (load average now: $(cut -d' ' -f1-3 /proc/loadavg))"
+b_tps=0 b_tps_wall=0 b_cfg=""
+for ((c = 0; c < ${#CONFIGS[@]}; c++)); do
+  # shellcheck disable=SC2086
+  bi=$(min ${base_int[$c]})
+  # shellcheck disable=SC2086
+  bw=$(min ${base_wall[$c]})
+  tps=$(python3 -c "print($base_trials / $bi)")
+  tps_wall=$(python3 -c "print($base_trials / $bw)")
+  echo "baseline (NumPy, ${CONFIGS[c]}): $base_trials trials in ${bi}s in-process -> $(fmt "$tps") trials/s" \
+    "(process wall ${bw}s incl. interpreter and imports -> $(fmt "$tps_wall") trials/s)"
+  if python3 -c "import sys; sys.exit(0 if $tps > $b_tps else 1)"; then
+    b_tps=$tps b_tps_wall=$tps_wall b_cfg=${CONFIGS[c]}
+  fi
+done
+echo "baseline = the faster: $b_cfg"
 if [ "$engine_ran" != 1 ]; then
   echo "engine: NOT RUN: $engine_why"
   echo "ratio: not available (engine not run)"
@@ -153,7 +173,7 @@ echo "engine (ilc-sweep): $eng_trials trials in ${ew}s process wall -> $(fmt "$e
 if [ "$eng_trials" != "$base_trials" ]; then
   echo "WARNING: the engine recorded $eng_trials trials (curve rows), the baseline $base_trials: grids differ?"
 fi
-echo "ratio engine/baseline: $(ratio "$e_tps" "$b_tps")x (vs the baseline's in-process time)," \
+echo "ratio engine/baseline: $(ratio "$e_tps" "$b_tps")x (vs the faster baseline's in-process time)," \
   "$(ratio "$e_tps" "$b_tps_wall")x (vs its process wall time)"
 
 echo
