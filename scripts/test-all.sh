@@ -16,6 +16,9 @@ fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python-requirements.txt
 export ILC_PYTHON="$root/.venv/bin/python"
 
+echo "== NumPy baseline self-check (benches/baseline_numpy.py against its own time-domain recursion)"
+"$ILC_PYTHON" benches/baseline_numpy.py --self-check --jobs-slice 200 --no-write
+
 echo "== doc tests"
 cargo test --workspace --doc --quiet
 
