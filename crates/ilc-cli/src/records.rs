@@ -121,9 +121,12 @@ pub fn job_record(study: &Study, layout: SignalLayout, n_norms: usize, r: &JobRe
         c
     });
     let dt = j.sampling.dt;
+    // Only trials that ran: the outcome holds a (zero) slot for every requested trial up to
+    // max_trials, also for jobs that stopped earlier.
     let signals = o
         .signals
         .iter()
+        .filter(|s| s.trial >= 1 && s.trial <= o.trials_run)
         .map(|s| {
             let n = s.y.nrows();
             let widen = |m: &faer::Mat<f64>, width: usize, f: &dyn Fn(usize, usize) -> f64| {

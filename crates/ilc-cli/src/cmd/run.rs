@@ -115,8 +115,15 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     } else {
         OpenMode::Resume
     };
-    let (mut writer, report) = ResultsWriter::open(&out, spec, mode, WriterOptions::default())
-        .with_context(|| format!("opening results folder {}", out.display()))?;
+    // Each shard writes its own namespace of the folder, so the array tasks of a Slurm job can all
+    // write one folder at once; an unsharded run is the `main` writer.
+    let writer_id = shard.map_or_else(
+        || ilc_store::MAIN_WRITER.to_string(),
+        |s| ilc_store::shard_writer_id(s.index(), s.count()),
+    );
+    let (mut writer, report) =
+        ResultsWriter::open_as(&out, spec, mode, WriterOptions::default(), &writer_id)
+            .with_context(|| format!("opening results folder {}", out.display()))?;
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
@@ -135,12 +142,21 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         None => study.job_count()?,
         Some(s) => study.jobs_in(s).count() as u64,
     };
-    let todo = planned.saturating_sub(committed.len() as u64);
+    // The folder may hold other shards' jobs too (shards run one after another into one
+    // folder): count only this run's.
+    let already = match shard {
+        None => committed.len() as u64,
+        Some(s) => committed
+            .iter()
+            .filter(|&&k| s.contains(ilc_study::JobKey(k)))
+            .count() as u64,
+    };
+    let todo = planned.saturating_sub(already);
     let shard_text = shard.map_or(String::new(), |s| format!(" shard {s}"));
     eprintln!(
         "ilc-sweep run: study {}{shard_text}: {planned} jobs, {} already committed, {todo} to run on {} threads -> {}",
         study.name,
-        planned - todo,
+        already,
         exec.threads(),
         out.display()
     );
