@@ -48,7 +48,7 @@ fn check_rejects_a_bad_study_with_positions_and_exit_2() {
         .code(2)
         .stdout(predicate::str::contains("ok (6 jobs)"))
         .stderr(predicate::str::contains(
-            "bad.toml:14:11: sampling.horizon: horizon 2.005 s is not a whole number of steps",
+            "bad.toml:12:11: sampling.horizon: horizon 2.005 s is not a whole number of steps",
         ));
 }
 
