@@ -128,23 +128,32 @@ fn signal(child: &Child, signal: &str) {
     assert!(ok, "kill -s {signal} {} failed", child.id());
 }
 
-/// Waits until `out` has a commit with at least one job; panics if `child` exits first.
-fn wait_for_first_commit(child: &mut Child, out: &Path) -> Duration {
+/// The generation of `out`'s manifest (0 when there is none yet).
+fn generation(out: &Path) -> u64 {
+    read_manifest(out)
+        .ok()
+        .flatten()
+        .map_or(0, |m| m.generation)
+}
+
+/// Waits until `child` has committed at least one job to `out` in a commit newer than
+/// generation `after`; panics if `child` exits first. Returns the time waited.
+fn wait_for_commit(child: &mut Child, out: &Path, after: u64) -> Duration {
     let start = Instant::now();
     loop {
         if let Ok(Some(m)) = read_manifest(out) {
-            if m.committed_jobs > 0 {
+            if m.committed_jobs > 0 && m.generation > after {
                 return start.elapsed();
             }
         }
         if let Some(status) = child.try_wait().expect("try_wait") {
-            panic!("ilc-sweep exited ({status}) before its first commit");
+            panic!("ilc-sweep exited ({status}) before committing");
         }
         assert!(
             start.elapsed() < Duration::from_secs(120),
             "no commit within 120 s"
         );
-        std::thread::sleep(Duration::from_millis(10));
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 
@@ -609,7 +618,7 @@ fn big_reference(tmp: &Path) -> Tables {
 
 fn interrupt_then_resume(reference: &Tables, out: &Path, sig: &str) {
     let mut child = spawn(&big(), out, &["--commit-every", "0.2", "--threads", "2"]);
-    let waited = wait_for_first_commit(&mut child, out);
+    let waited = wait_for_commit(&mut child, out, 0);
     signal(&child, sig);
     let stopped_at = Instant::now();
     let o = child.wait_with_output().unwrap();
@@ -698,17 +707,19 @@ fn sigkill_at_random_times_loses_nothing_and_doubles_nothing() {
     // The first kill comes early (before or during the first commit); later ones at a random
     // time after the run's first commit, so they land anywhere in work, pushes and commits.
     for round in 0..4 {
+        let before = generation(&out);
         let mut child = spawn(&big(), &out, &["--commit-every", "0.2", "--threads", "2"]);
         let delay = if round == 0 {
             Duration::from_secs_f64(0.3 * next_unit(&mut rng))
         } else {
-            wait_for_first_commit(&mut child, &out);
+            wait_for_commit(&mut child, &out, before);
             Duration::from_secs_f64(1.2 * next_unit(&mut rng))
         };
         std::thread::sleep(delay);
         if let Some(status) = child.try_wait().unwrap() {
-            // It finished before the kill: nothing to crash any more.
+            // It finished before the kill: nothing left to crash.
             assert!(status.success(), "run exited {status} before the kill");
+            committed = read_tables(&out).jobs.len();
             eprintln!("round {round}: finished before the kill at {delay:?}");
             break;
         }
