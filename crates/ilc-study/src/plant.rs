@@ -345,8 +345,8 @@ pub fn samples_for(horizon: f64, dt: f64) -> Option<usize> {
 }
 
 /// The built-in second-order model kappa w0^2 / (s^2 + 2 delta w0 s + w0^2) in the
-/// realisation with states (y, y'): A = [[0, 1], [-w0^2, -2 delta w0]], B = [[0], [kappa w0^2]],
-/// C = [[1, 0]], D = [[0]].
+/// realisation with states (y, y'):
+/// `A = [[0, 1], [-w0^2, -2 delta w0]], B = [[0], [kappa w0^2]], C = [[1, 0]], D = [[0]]`.
 pub fn second_order(kappa: f64, w0: f64, delta: f64) -> StateSpace {
     let z = crate::grid::normalise_zero;
     StateSpace {
@@ -370,10 +370,10 @@ pub fn second_order(kappa: f64, w0: f64, delta: f64) -> StateSpace {
 }
 
 /// Controllable canonical realisation of num(s)/den(s) (coefficients in descending powers,
-/// den[0] != 0, deg num <= deg den). With den normalised to monic s^n + a1 s^(n-1) + ... + an
-/// and num = b0 s^n + ... + bn (padded): A is the companion matrix with last row
-/// [-an, ..., -a1], B = e_n, C[j] = b_(n-j) - an_j b0, D = b0. A static gain (n = 0) gives
-/// a plant with no states.
+/// `den[0] != 0`, deg num <= deg den). With den normalised to monic
+/// s^n + a1 s^(n-1) + ... + an and num padded to b0 s^n + ... + bn: A is the companion
+/// matrix (ones on the superdiagonal, last row `-an ... -a1`), B = e_n, `C[j] = b(n-j) - a(n-j) b0`
+/// (state j is s^j X), D = b0. Validation guarantees deg den >= 1.
 pub fn transfer_function(num: &[f64], den: &[f64]) -> StateSpace {
     let z = crate::grid::normalise_zero;
     let lead = den[0];

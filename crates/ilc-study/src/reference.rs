@@ -34,8 +34,8 @@ pub enum Signal {
         /// Constant added.
         offset: f64,
     },
-    /// values[k] on [breakpoints[k-1], breakpoints[k]) (breakpoints[-1] = 0, the last value
-    /// holds to the end). A sample at a breakpoint takes the new value; times are compared
+    /// `values[k]` on `[breakpoints[k-1], breakpoints[k])` (with `breakpoints[-1]` = 0; the
+    /// last value holds to the end). A sample at a breakpoint takes the new value; times are compared
     /// in steps with a tolerance of 1e-9 steps.
     PiecewiseConstant {
         /// Switching times in seconds, strictly increasing, > 0.

@@ -1403,7 +1403,10 @@ fn resolve_law(v: &mut V<'_>, l: RawLaw, lp: &FieldPath) -> Option<LawSpec> {
         {
             v.err(
                 &lp.key("constraints"),
-                format!("the constraints drop every one of the {n} gain points; loosen them"),
+                format!(
+                    "the constraints drop every one of the {n} gain point{}; loosen them",
+                    if n == 1 { "" } else { "s" }
+                ),
             );
             return None;
         }

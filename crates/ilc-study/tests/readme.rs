@@ -6,7 +6,8 @@ use std::path::Path;
 use ilc_study::{PlantKind, Record, Study};
 
 fn readme() -> String {
-    std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../studies/README.md")).unwrap()
+    std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../studies/README.md"))
+        .unwrap()
 }
 
 fn complete_example(text: &str) -> String {
@@ -20,18 +21,27 @@ fn complete_example(text: &str) -> String {
 fn the_complete_example_is_valid_and_its_stated_counts_hold() {
     let text = readme();
     let toml = complete_example(&text);
-    let s = Study::from_toml(&toml, Path::new("README.md"), Path::new(".")).unwrap_or_else(|e| panic!("{e}"));
+    let s = Study::from_toml(&toml, Path::new("README.md"), Path::new("."))
+        .unwrap_or_else(|e| panic!("{e}"));
     let kinds: Vec<PlantKind> = s.plants.iter().map(|p| p.kind).collect();
     assert_eq!(
         kinds,
-        vec![PlantKind::Continuous, PlantKind::Discrete, PlantKind::SecondOrder, PlantKind::TransferFunction]
+        vec![
+            PlantKind::Continuous,
+            PlantKind::Discrete,
+            PlantKind::SecondOrder,
+            PlantKind::TransferFunction
+        ]
     );
     assert_eq!(s.plant_cases(), Some(11));
     assert_eq!(s.law_points(), Some(15));
     let n = s.job_count().unwrap();
     assert_eq!(n, 11 * 2 * 15 * 3);
     assert_eq!(s.jobs().count() as u64, n);
-    assert!(text.contains(&format!("= {n} jobs")), "README must state the job count {n}");
+    assert!(
+        text.contains(&format!("= {n} jobs")),
+        "README must state the job count {n}"
+    );
     assert_eq!(s.output.record, Record::Signals);
     // the discrete soft arm keeps its own step and horizon: N = 1 / 0.02 + 1
     let arm = s.jobs().find(|j| &*j.plant.name == "soft-arm").unwrap();
