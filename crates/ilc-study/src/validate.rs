@@ -1403,10 +1403,11 @@ fn resolve_law(v: &mut V<'_>, l: RawLaw, lp: &FieldPath) -> Option<LawSpec> {
         {
             v.err(
                 &lp.key("constraints"),
-                format!(
-                    "the constraints drop every one of the {n} gain point{}; loosen them",
-                    if n == 1 { "" } else { "s" }
-                ),
+                if n == 1 {
+                    "the constraints drop the only gain point; loosen them".to_owned()
+                } else {
+                    format!("the constraints drop every one of the {n} gain points; loosen them")
+                },
             );
             return None;
         }

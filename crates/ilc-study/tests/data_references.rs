@@ -1,0 +1,87 @@
+//! References loaded from CSV and .npy files, sampled on the plant's grid.
+
+use std::path::Path;
+
+use ilc_study::Study;
+
+const MIMO: &str = r#"
+[study]
+name = "mimo"
+[sampling]
+dt = 0.5
+horizon = 1.0
+[[plants]]
+name = "two-by-two"
+kind = "continuous"
+A = [[-1, 0], [0, -2]]
+B = [[1, 0], [0, 1]]
+C = [[1, 0], [0, 1]]
+D = [[0.5, 0], [0, 0.5]]
+[[references]]
+name = "from-csv"
+kind = "csv"
+path = "data/yd.csv"
+[[references]]
+name = "from-npy"
+kind = "npy"
+path = "yd.npy"
+[[laws]]
+law = "p-type"
+gains.lp1 = 0.5
+"#;
+
+#[test]
+fn csv_with_a_time_column_and_npy_feed_every_output() {
+    use ndarray::array;
+    use ndarray_npy::WriteNpyExt;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("data")).unwrap();
+    std::fs::write(
+        dir.path().join("data/yd.csv"),
+        "# made by hand\ntime,y0,y1\n0,1,10\n0.5,2,20\n1.0,3,30\n",
+    )
+    .unwrap();
+    array![[1.5f64, -1.0], [2.5, -2.0], [3.5, -3.0]]
+        .write_npy(std::fs::File::create(dir.path().join("yd.npy")).unwrap())
+        .unwrap();
+    let s = Study::from_toml(MIMO, &dir.path().join("mimo.toml"), dir.path())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let jobs: Vec<_> = s.jobs().collect();
+    assert_eq!(jobs.len(), 2);
+    let csv = jobs[0]
+        .reference
+        .sample(jobs[0].sampling.dt, jobs[0].sampling.n_samples, 2)
+        .unwrap();
+    assert_eq!(csv, vec![vec![1.0, 2.0, 3.0], vec![10.0, 20.0, 30.0]]);
+    let npy = jobs[1].reference.sample(0.5, 3, 2).unwrap();
+    assert_eq!(npy, vec![vec![1.5, 2.5, 3.5], vec![-1.0, -2.0, -3.0]]);
+    // a grid the file was not made for is refused, not resampled
+    assert!(jobs[0].reference.sample(0.25, 5, 2).is_err());
+    assert!(jobs[0].reference.sample(0.5, 3, 1).is_err());
+    // keys depend on the samples, not on the file name or format
+    std::fs::write(dir.path().join("data/yd.csv"), "1.5,-1\n2.5,-2\n3.5,-3\n").unwrap();
+    let e = Study::from_toml(MIMO, &dir.path().join("mimo.toml"), dir.path()).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("references[1]: is the same signal as references[0]"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_csv_with_one_column_too_few_is_refused_with_the_plant_named() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("data")).unwrap();
+    std::fs::write(dir.path().join("data/yd.csv"), "1\n2\n3\n").unwrap();
+    let text = MIMO.replace(
+        "[[references]]\nname = \"from-npy\"\nkind = \"npy\"\npath = \"yd.npy\"\n",
+        "",
+    );
+    let e = Study::from_toml(&text, Path::new("mimo.toml"), dir.path())
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        e,
+        "mimo.toml:17:8: references[0].path: has 1 column(s) but plants[0] (`two-by-two`) has 2 output(s); give one column per output"
+    );
+}
