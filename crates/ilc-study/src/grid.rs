@@ -186,6 +186,10 @@ pub(crate) fn unit_draw(seed: u64, i: u64) -> f64 {
 pub(crate) struct GridContext {
     /// The study seed, if any.
     pub study_seed: Option<u64>,
+    /// Names the random stream of a draw without its own seed. It must not depend on where
+    /// the table sits in the file (so reordering tables keeps the draws and the job keys):
+    /// e.g. `law:fast:lp1`, `plant:arm:kappa`, `sampling:dt`.
+    pub stream: String,
 }
 
 /// What values a grid may hold.
@@ -448,7 +452,7 @@ pub(crate) fn resolve_grid(
                     let count = whole_count(&path.key("n"), "n", n as f64, errs)?;
                     let seed = match (t.seed, ctx.study_seed) {
                         (Some(s), _) => s,
-                        (None, Some(s)) => mix64(s ^ fnv1a(path.to_string().as_bytes())),
+                        (None, Some(s)) => mix64(s ^ fnv1a(ctx.stream.as_bytes())),
                         (None, None) => {
                             errs.push(Diagnostic::at(
                                 path,

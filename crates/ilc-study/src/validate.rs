@@ -35,7 +35,20 @@ impl V<'_> {
     fn err(&mut self, path: &FieldPath, msg: impl Into<String>) {
         self.errs.push(Diagnostic::at(path, msg));
     }
+    /// Resolves a grid; `stream` names its random stream (see [`GridContext::stream`]).
+    fn grid_in(
+        &mut self,
+        raw: &RawGrid,
+        path: &FieldPath,
+        domain: Domain,
+        stream: String,
+    ) -> Option<Grid> {
+        self.grid_ctx.stream = stream;
+        resolve_grid(raw, path, domain, &self.grid_ctx, &mut self.errs)
+    }
+    /// Resolves a grid whose path is stable under reordering (top-level tables only).
     fn grid(&mut self, raw: &RawGrid, path: &FieldPath, domain: Domain) -> Option<Grid> {
+        self.grid_ctx.stream = path.to_string();
         resolve_grid(raw, path, domain, &self.grid_ctx, &mut self.errs)
     }
     fn finite(&mut self, path: &FieldPath, v: f64) -> f64 {
@@ -76,6 +89,7 @@ pub(crate) fn validate(
         base_dir,
         grid_ctx: GridContext {
             study_seed: header.seed,
+            stream: String::new(),
         },
     };
 
@@ -117,7 +131,7 @@ pub(crate) fn validate(
         .dt
         .as_ref()
         .and_then(|g| v.grid(g, &sp.key("dt"), Domain::Positive));
-    let g_len = resolve_length(&mut v, &sampling, &sp);
+    let g_len = resolve_length(&mut v, &sampling, &sp, "sampling");
 
     // [[plants]]
     let plants = resolve_plants(
@@ -186,7 +200,7 @@ struct SamplingOrigin {
     length: FieldPath,
 }
 
-fn resolve_length(v: &mut V<'_>, s: &RawSampling, at: &FieldPath) -> Option<Length> {
+fn resolve_length(v: &mut V<'_>, s: &RawSampling, at: &FieldPath, stream: &str) -> Option<Length> {
     match (&s.horizon, &s.samples) {
         (Some(_), Some(_)) => {
             v.err(
@@ -196,10 +210,20 @@ fn resolve_length(v: &mut V<'_>, s: &RawSampling, at: &FieldPath) -> Option<Leng
             None
         }
         (Some(h), None) => v
-            .grid(h, &at.key("horizon"), Domain::Positive)
+            .grid_in(
+                h,
+                &at.key("horizon"),
+                Domain::Positive,
+                format!("{stream}:horizon"),
+            )
             .map(Length::Horizon),
         (None, Some(n)) => v
-            .grid(n, &at.key("samples"), Domain::Count)
+            .grid_in(
+                n,
+                &at.key("samples"),
+                Domain::Count,
+                format!("{stream}:samples"),
+            )
             .map(Length::Samples),
         (None, None) => None,
     }
@@ -446,7 +470,12 @@ fn resolve_plant(
                     );
                     None
                 }
-                Some(g) => match v.grid(g, &pp.key("dt"), Domain::Positive) {
+                Some(g) => match v.grid_in(
+                    g,
+                    &pp.key("dt"),
+                    Domain::Positive,
+                    format!("plant:{name}:dt"),
+                ) {
                     Some(g) if g.len() == 1 => Some(g.get(0)),
                     Some(_) => {
                         v.err(
@@ -559,7 +588,7 @@ fn resolve_plant(
                         vals.push(None);
                     }
                     Some(g) => {
-                        let g = v.grid(g, &pp.key(k), dom);
+                        let g = v.grid_in(g, &pp.key(k), dom, format!("plant:{name}:{k}"));
                         if let Some(g) = &g {
                             axes.push(FamilyAxis::SecondOrder {
                                 name: k,
@@ -631,7 +660,12 @@ fn resolve_plant(
                     v.err(&sp_, "missing `by`: the factor(s), a number or a grid");
                     None
                 }
-                Some(g) => v.grid(g, &sp_.key("by"), Domain::Any),
+                Some(g) => v.grid_in(
+                    g,
+                    &sp_.key("by"),
+                    Domain::Any,
+                    format!("plant:{name}:scale:{}", s.matrix.as_deref().unwrap_or("")),
+                ),
             };
             if let (Some(m), Some(g)) = (m, g) {
                 if !seen.insert(m) {
@@ -685,7 +719,12 @@ fn resolve_plant(
         Some(Grid::scalar(*dt))
     } else {
         match &p.dt {
-            Some(g) => v.grid(g, &pp.key("dt"), Domain::Positive),
+            Some(g) => v.grid_in(
+                g,
+                &pp.key("dt"),
+                Domain::Positive,
+                format!("plant:{name}:dt"),
+            ),
             None => match g_dt {
                 Some(g) => Some(g.clone()),
                 None => {
@@ -703,7 +742,7 @@ fn resolve_plant(
         horizon: p.horizon.clone(),
         samples: p.samples.clone(),
     };
-    let (length, len_path) = match resolve_length(v, &own, pp) {
+    let (length, len_path) = match resolve_length(v, &own, pp, &format!("plant:{name}")) {
         Some(l) => {
             let k = if matches!(l, Length::Horizon(_)) {
                 "horizon"
@@ -1227,7 +1266,12 @@ fn resolve_law(v: &mut V<'_>, l: RawLaw, lp: &FieldPath) -> Option<LawSpec> {
     for (g, raw) in given {
         let belongs = kind.gains().contains(&g);
         match (raw, belongs) {
-            (Some(raw), true) => match v.grid(raw, &gp.key(g.name()), Domain::Any) {
+            (Some(raw), true) => match v.grid_in(
+                raw,
+                &gp.key(g.name()),
+                Domain::Any,
+                format!("law:{kind}:{}", g.name()),
+            ) {
                 Some(grid) => {
                     grids.insert(g, grid);
                 }

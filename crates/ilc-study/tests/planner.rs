@@ -360,3 +360,32 @@ fn count_overflow_is_an_error_not_a_panic() {
         Ok(s) => assert!(s.job_count().is_err()),
     }
 }
+
+#[test]
+fn seedless_draws_do_not_depend_on_table_order() {
+    let laws = [
+        "[[laws]]\nlaw = \"p-type\"\ngains.lp1 = { uniform = [0, 1], n = 5 }\n",
+        "[[laws]]\nlaw = \"open-loop-difference\"\ngains = { lp1 = { log-uniform = [0.01, 1], n = 3 }, ld1 = 0.1 }\n",
+    ];
+    let head = E3
+        .replace("name = \"e3\"", "name = \"e3\"\nseed = 17")
+        .replace(
+            "[[laws]]\nlaw = \"fast\"\ngains = { lp1 = 0.3, ld1 = 0.1, lp2 = 0.2, ld2 = 0.1 }\n",
+            "",
+        );
+    let a: HashSet<JobKey> = keys(&load(&format!("{head}\n{}\n{}", laws[0], laws[1])))
+        .into_iter()
+        .collect();
+    let b: HashSet<JobKey> = keys(&load(&format!("{head}\n{}\n{}", laws[1], laws[0])))
+        .into_iter()
+        .collect();
+    assert_eq!(a.len(), 8);
+    assert_eq!(a, b);
+    // a different study seed draws other values
+    let c: HashSet<JobKey> = keys(&load(
+        &format!("{head}\n{}\n{}", laws[0], laws[1]).replace("seed = 17", "seed = 18"),
+    ))
+    .into_iter()
+    .collect();
+    assert!(a.is_disjoint(&c));
+}
