@@ -15,6 +15,9 @@ pub struct Diagnostic {
     pub position: Option<(usize, usize)>,
     /// What is wrong and what was expected.
     pub message: String,
+    /// For a problem inside a string value (a constraint): the 1-based character in the
+    /// string, so the position can point at it rather than at the opening quote.
+    pub(crate) char_in_value: Option<usize>,
 }
 
 impl Diagnostic {
@@ -24,6 +27,7 @@ impl Diagnostic {
             path: Some(path.clone()),
             position: None,
             message: message.into(),
+            char_in_value: None,
         }
     }
 }

@@ -66,6 +66,30 @@ impl SourceMap {
         (line + 1, col + 1)
     }
 
+    /// The position of the `c`-th (1-based) character inside the basic or literal string that
+    /// starts at `pos`, when the string is on one line and has no escapes before it; else `pos`.
+    pub fn inside_string(&self, pos: (usize, usize), c: usize) -> (usize, usize) {
+        let Some(&start) = self.line_starts.get(pos.0.wrapping_sub(1)) else {
+            return pos;
+        };
+        let line = self.text[start..].lines().next().unwrap_or("");
+        let chars: Vec<char> = line.chars().collect();
+        let open = pos.1.wrapping_sub(1);
+        match chars.get(open) {
+            Some('"') | Some('\'') => {
+                let body = &chars[open + 1..];
+                let before: &[char] = &body[..c.saturating_sub(1).min(body.len())];
+                let closed = body.iter().position(|ch| *ch == chars[open]);
+                if before.contains(&'\\') || closed.is_some_and(|e| e + 1 < c) {
+                    pos
+                } else {
+                    (pos.0, pos.1 + c)
+                }
+            }
+            _ => pos,
+        }
+    }
+
     /// The position of the value at `path`; when the path does not exist (a missing key),
     /// the position of its deepest existing ancestor. `None` for the root.
     pub fn locate(&self, path: &FieldPath) -> Option<(usize, usize)> {

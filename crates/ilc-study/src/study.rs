@@ -80,7 +80,10 @@ impl Study {
                         if d.message.starts_with('`') && d.message.contains("does not belong") {
                             map.locate_key(p)
                         } else {
-                            map.locate(p)
+                            map.locate(p).map(|pos| match d.char_in_value {
+                                Some(c) => map.inside_string(pos, c),
+                                None => pos,
+                            })
                         }
                     });
                 }
@@ -128,6 +131,7 @@ fn syntax_diagnostic(e: &toml::de::Error, map: &SourceMap) -> Diagnostic {
         path: None,
         position: e.span().map(|s| map.line_col(s.start)),
         message: format!("TOML syntax error: {}", e.message().trim()),
+        char_in_value: None,
     }
 }
 
@@ -142,6 +146,7 @@ fn serde_diagnostic(e: &toml::de::Error, map: &SourceMap) -> Diagnostic {
             .filter(|p| !p.is_root()),
         position: span.map(|s| map.line_col(s.start)),
         message: humanise(e.message()),
+        char_in_value: None,
     }
 }
 

@@ -1416,6 +1416,7 @@ fn resolve_law(v: &mut V<'_>, l: RawLaw, lp: &FieldPath) -> Option<LawSpec> {
                 }
             }
             Err(e) => {
+                let col = e.column;
                 let e = if e.message.starts_with("unknown name") {
                     let word = e.message.split('`').nth(1).unwrap_or("");
                     let hint = crate::suggest::did_you_mean(word, allowed.iter().copied());
@@ -1423,7 +1424,9 @@ fn resolve_law(v: &mut V<'_>, l: RawLaw, lp: &FieldPath) -> Option<LawSpec> {
                 } else {
                     e.to_string()
                 };
-                v.err(&cp, e);
+                let mut d = Diagnostic::at(&cp, e);
+                d.char_in_value = Some(col);
+                v.errs.push(d);
                 ok = false;
             }
         }
