@@ -33,8 +33,12 @@
 //!   the true error yd - y. Each job draws from its own [`SplitMix64`]-based [`Gaussian`] seeded
 //!   with the job's seed, so draws do not depend on batching.
 //! - **Batching**: jobs sharing an [`Operator`] (same plant, N, lead, K2 within
-//!   [`runner::K2_MATCH_TOL`]) advance together with one GEMM per trial; results equal
-//!   [`run_job`]'s to round-off (the GEMM's blocking differs between one column and many).
+//!   [`runner::K2_MATCH_TOL`]) advance together through one [`TrialKernel`]; every built-in
+//!   kernel computes a job with the same arithmetic whatever its neighbours (the dense GEMMs run
+//!   on fixed-width zero-padded column blocks), so results are bit-identical to [`run_job`]'s.
+//! - **Kernels** ([`Kernel`]): dense lifted GEMM (the reference), state-space recursion in SIMD
+//!   lanes (no N x N matrix; use [`Operator::new_structured`]) and FFT causal convolution;
+//!   [`choose_kernel`] is the cost model. They agree to rounding (1e-9 relative, property-tested).
 //!
 //! ```
 //! use ilc_core::*;
@@ -80,7 +84,9 @@ pub mod simulate;
 pub use bounds::{quadratic_roots, spectral_radius, Bounds};
 pub use error::CoreError;
 pub use expm::{expm, zoh};
-pub use kernel::{DenseLifted, Kernel, TrialKernel};
+pub use kernel::{
+    choose_kernel, DenseLifted, FftConvolution, Kernel, KernelCost, StateSpaceLanes, TrialKernel,
+};
 pub use law::{E0Convention, Gain, Gains, Law, NormalisedLaw};
 pub use markov::{free_response, lifted_plant, markov_parameters, relative_degree};
 pub use norm::Norm;

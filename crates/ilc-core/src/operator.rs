@@ -7,6 +7,7 @@ use crate::law::NormalisedLaw;
 use crate::markov::{block_toeplitz_lower, free_response, markov_parameters, relative_degree};
 use crate::plant::{check_finite, DiscretePlant};
 use faer::{Mat, MatRef};
+use std::sync::OnceLock;
 
 /// Sensitivity of the algebraic loop, ||(I + D K2)^-1|| (1 + ||D K2||), above which the
 /// current-trial feedback counts as ill-posed: relative rounding of the loop's entries is
@@ -37,16 +38,17 @@ pub struct Operator {
     lead: usize,
     k2: Mat<f64>,
     markov: Mat<f64>,
-    g: Mat<f64>,
+    /// G (N m x N r), built by [`Operator::new`] or on first use.
+    g: OnceLock<Mat<f64>>,
     free: Mat<f64>,
-    /// [T | -S], N m x (N r + N m).
-    closed: Mat<f64>,
-    t_blocks: Mat<f64>,
-    s_blocks: Mat<f64>,
+    /// [T | -S], N m x (N r + N m), built by [`Operator::new`] or on first use.
+    closed: OnceLock<Mat<f64>>,
+    /// Markov blocks of T and S, built by [`Operator::new`] or on first use.
+    blocks: OnceLock<(Mat<f64>, Mat<f64>)>,
     feedthrough: Mat<f64>,
     feedthrough_inv: Mat<f64>,
     feedthrough_condition: f64,
-    unit_kernel_integral: std::sync::OnceLock<f64>,
+    unit_kernel_integral: OnceLock<f64>,
 }
 
 impl Operator {
@@ -61,8 +63,22 @@ impl Operator {
         lead: Lead,
         k2: &Mat<f64>,
     ) -> Result<Self, CoreError> {
-        let m = plant.n_outputs();
-        let r = plant.n_inputs();
+        let op = Self::new_structured(plant, n_samples, lead, k2)?;
+        op.g();
+        op.closed_loop_stacked();
+        Ok(op)
+    }
+
+    /// Like [`Operator::new`], but builds none of the N x N matrices (G, [T | -S]) nor the
+    /// Markov blocks of T and S (O(N^2) work) up front: each is built on its first use.
+    /// A kernel that never asks for them ([`crate::kernel::StateSpaceLanes`]) runs with O(N)
+    /// memory per operator, so horizons of N = 20,000 and beyond need no N x N buffer.
+    pub fn new_structured(
+        plant: &DiscretePlant,
+        n_samples: usize,
+        lead: Lead,
+        k2: &Mat<f64>,
+    ) -> Result<Self, CoreError> {
         let Prepared {
             markov,
             relative_degree,
@@ -71,20 +87,6 @@ impl Operator {
             feedthrough_inv,
             feedthrough_condition,
         } = prepare(plant, n_samples, lead, k2)?;
-        let (t_blocks, s_blocks) =
-            closed_loop_blocks(markov.as_ref(), m, r, k2.as_ref(), feedthrough_inv.as_ref());
-        let g = block_toeplitz_lower(markov.as_ref(), m);
-        let t = block_toeplitz_lower(t_blocks.as_ref(), m);
-        let s = block_toeplitz_lower(s_blocks.as_ref(), m);
-        let nr = n_samples * r;
-        let nm = n_samples * m;
-        let closed = Mat::from_fn(nm, nr + nm, |i, j| {
-            if j < nr {
-                t[(i, j)]
-            } else {
-                -s[(i, j - nr)]
-            }
-        });
         let free = free_response(plant, n_samples);
         Ok(Self {
             plant: plant.clone(),
@@ -93,15 +95,65 @@ impl Operator {
             lead,
             k2: k2.clone(),
             markov,
-            g,
+            g: OnceLock::new(),
             free,
-            closed,
-            t_blocks,
-            s_blocks,
+            closed: OnceLock::new(),
+            blocks: OnceLock::new(),
             feedthrough,
             feedthrough_inv,
             feedthrough_condition,
-            unit_kernel_integral: std::sync::OnceLock::new(),
+            unit_kernel_integral: OnceLock::new(),
+        })
+    }
+
+    /// Whether any N x N matrix (G or [T | -S]) has been built.
+    pub fn dense_built(&self) -> bool {
+        self.g.get().is_some() || self.closed.get().is_some()
+    }
+
+    /// Approximate heap bytes currently held (the dense matrices only once built).
+    pub fn heap_bytes(&self) -> usize {
+        let cells = |m: &Mat<f64>| m.nrows() * m.ncols();
+        let mut n = cells(&self.markov) + cells(&self.free);
+        if let Some(g) = self.g.get() {
+            n += cells(g);
+        }
+        if let Some(c) = self.closed.get() {
+            n += cells(c);
+        }
+        if let Some((t, s)) = self.blocks.get() {
+            n += cells(t) + cells(s);
+        }
+        n * std::mem::size_of::<f64>()
+    }
+
+    fn blocks(&self) -> &(Mat<f64>, Mat<f64>) {
+        self.blocks.get_or_init(|| {
+            closed_loop_blocks(
+                self.markov.as_ref(),
+                self.n_outputs(),
+                self.n_inputs(),
+                self.k2.as_ref(),
+                self.feedthrough_inv.as_ref(),
+            )
+        })
+    }
+
+    fn closed(&self) -> &Mat<f64> {
+        self.closed.get_or_init(|| {
+            let (m, r, n) = (self.n_outputs(), self.n_inputs(), self.n_samples);
+            let (t_blocks, s_blocks) = self.blocks();
+            let t = block_toeplitz_lower(t_blocks.as_ref(), m);
+            let s = block_toeplitz_lower(s_blocks.as_ref(), m);
+            let nr = n * r;
+            let nm = n * m;
+            Mat::from_fn(nm, nr + nm, |i, j| {
+                if j < nr {
+                    t[(i, j)]
+                } else {
+                    -s[(i, j - nr)]
+                }
+            })
         })
     }
 
@@ -143,7 +195,9 @@ impl Operator {
     }
     /// Lifted plant G (N m x N r).
     pub fn g(&self) -> MatRef<'_, f64> {
-        self.g.as_ref()
+        self.g
+            .get_or_init(|| block_toeplitz_lower(self.markov.as_ref(), self.n_outputs()))
+            .as_ref()
     }
     /// Free response O (N m x n).
     pub fn free_response(&self) -> MatRef<'_, f64> {
@@ -151,7 +205,7 @@ impl Operator {
     }
     /// T = (I + G K2)^-1 G (N m x N r).
     pub fn t(&self) -> MatRef<'_, f64> {
-        self.closed
+        self.closed()
             .as_ref()
             .subcols(0, self.n_samples * self.n_inputs())
     }
@@ -159,19 +213,20 @@ impl Operator {
     pub fn s(&self) -> Mat<f64> {
         let nr = self.n_samples * self.n_inputs();
         let nm = self.n_samples * self.n_outputs();
-        Mat::from_fn(nm, nm, |i, j| -self.closed[(i, nr + j)])
+        let closed = self.closed();
+        Mat::from_fn(nm, nm, |i, j| -closed[(i, nr + j)])
     }
     /// [T | -S] (N m x (N r + N m)): `e = S r - T w = -[T | -S] [w; r]` in one product.
     pub fn closed_loop_stacked(&self) -> MatRef<'_, f64> {
-        self.closed.as_ref()
+        self.closed().as_ref()
     }
     /// Stacked Markov blocks of T ((N m) x r).
     pub fn t_blocks(&self) -> MatRef<'_, f64> {
-        self.t_blocks.as_ref()
+        self.blocks().0.as_ref()
     }
     /// Stacked Markov blocks of S ((N m) x m).
     pub fn s_blocks(&self) -> MatRef<'_, f64> {
-        self.s_blocks.as_ref()
+        self.blocks().1.as_ref()
     }
     /// I + D K2 (m x m).
     pub fn feedthrough(&self) -> MatRef<'_, f64> {

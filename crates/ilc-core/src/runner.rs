@@ -304,20 +304,26 @@ impl JobOutcome {
 
 /// Runs one job with the dense lifted kernel.
 pub fn run_job(op: &Operator, job: &JobInput<'_>) -> JobOutcome {
-    run_batch_with_kernel(op, std::slice::from_ref(job), &mut DenseLifted, Par::Seq)
-        .pop()
-        .expect("one job in, one outcome out")
+    run_batch_with_kernel(
+        op,
+        std::slice::from_ref(job),
+        &mut DenseLifted::new(),
+        Par::Seq,
+    )
+    .pop()
+    .expect("one job in, one outcome out")
 }
 
-/// Runs jobs sharing `op` together (one GEMM per trial, columns = jobs) with the dense kernel.
-/// Outcomes are in input order and equal `run_job`'s to round-off.
+/// Runs jobs sharing `op` together (one GEMM per block of jobs per trial, columns = jobs)
+/// with the dense kernel. Outcomes are in input order and bit-identical to `run_job`'s
+/// (the kernel's arithmetic per job does not depend on the batch).
 pub fn run_batch(op: &Operator, jobs: &[JobInput<'_>], par: Par) -> Vec<JobOutcome> {
-    run_batch_with_kernel(op, jobs, &mut DenseLifted, par)
+    run_batch_with_kernel(op, jobs, &mut DenseLifted::new(), par)
 }
 
 /// [`run_batch`] with any [`TrialKernel`]. Deterministic and perturbed jobs advance in two
-/// sub-batches (a job's arithmetic does not depend on which other jobs share its batch, up
-/// to the GEMM's blocking).
+/// sub-batches; with the built-in kernels a job's arithmetic does not depend on which other
+/// jobs share its batch, so its outcome is bit-identical to running it alone.
 pub fn run_batch_with_kernel(
     op: &Operator,
     jobs: &[JobInput<'_>],

@@ -27,13 +27,10 @@ pub struct OperatorKey {
 /// batch without rebuilding).
 pub type Built = Result<Arc<Operator>, CoreError>;
 
-/// Approximate heap bytes of an operator: G, [T | -S], the Markov blocks and the free response.
+/// Approximate heap bytes of an operator: what it holds (G and [T | -S] only where its kernel
+/// built them; asking for them here would build them).
 pub fn operator_bytes(op: &Operator) -> usize {
-    let cells = op.g().nrows() * op.g().ncols()
-        + op.closed_loop_stacked().nrows() * op.closed_loop_stacked().ncols()
-        + op.markov().nrows() * op.markov().ncols()
-        + op.free_response().nrows() * op.free_response().ncols();
-    cells * std::mem::size_of::<f64>()
+    op.heap_bytes()
 }
 
 #[derive(Default)]

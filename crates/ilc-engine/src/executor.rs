@@ -10,7 +10,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use faer::{Mat, Par};
-use ilc_core::{run_batch, JobInput, JobOutcome, NormalisedLaw, Operator, Termination};
+use ilc_core::{
+    choose_kernel, run_batch_with_kernel, JobInput, JobOutcome, NormalisedLaw, Operator,
+    Termination,
+};
 use ilc_study::{Job, Kernel, Record, Study};
 use rayon::prelude::*;
 
@@ -117,11 +120,6 @@ struct Prepared {
 impl<'s> Executor<'s> {
     /// An executor for `study` (the jobs run later may be any subset of its plan).
     pub fn new(study: &'s Study, options: EngineOptions) -> Result<Self, EngineError> {
-        match study.kernel {
-            Kernel::Auto | Kernel::Dense => {}
-            Kernel::StateSpace => return Err(EngineError::KernelUnavailable("state-space")),
-            Kernel::Fft => return Err(EngineError::KernelUnavailable("fft")),
-        }
         let threads = if options.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get())
         } else {
@@ -311,7 +309,15 @@ impl<'s> Executor<'s> {
                 ConvertError::Core(c) => c,
                 other => core_error(&other.to_string()),
             })?;
-            Operator::new(&plant, job0.sampling.n_samples, convert::lead(&job0), &k2).map(Arc::new)
+            let n = job0.sampling.n_samples;
+            let kernel = kernel_for(self.study.kernel, &plant, n);
+            // Only the dense kernel reads the N x N lifted matrices: build them for it alone.
+            let op = if kernel.needs_dense() {
+                Operator::new(&plant, n, convert::lead(&job0), &k2)
+            } else {
+                Operator::new_structured(&plant, n, convert::lead(&job0), &k2)
+            };
+            op.map(Arc::new)
         });
         let op = match built {
             Ok(op) => op,
@@ -375,7 +381,9 @@ impl<'s> Executor<'s> {
                     },
                 )
                 .collect();
-            let outcomes = run_batch(&op, &inputs, Par::Seq);
+            let kernel = kernel_for(study.kernel, op.plant(), op.n_samples());
+            let mut k = kernel.instantiate(&op);
+            let outcomes = run_batch_with_kernel(&op, &inputs, k.as_mut(), Par::Seq);
             drop(inputs);
             let wall = start.elapsed().as_micros() as u64 / ready.len().max(1) as u64;
             for ((job, ..), outcome) in ready.into_iter().zip(outcomes) {
@@ -392,6 +400,27 @@ impl<'s> Executor<'s> {
             }
         }
         out
+    }
+}
+
+/// The kernel that runs an operator: the study's forced choice, or the cost model's
+/// ([`ilc_core::choose_kernel`]) for `kernel = "auto"`. Depends only on the operator, never on
+/// the batch, so results do not depend on threads or shards.
+pub fn kernel_for(
+    kernel: Kernel,
+    plant: &ilc_core::DiscretePlant,
+    n_samples: usize,
+) -> ilc_core::Kernel {
+    match kernel {
+        Kernel::Dense => ilc_core::Kernel::DenseLifted,
+        Kernel::StateSpace => ilc_core::Kernel::StateSpace,
+        Kernel::Fft => ilc_core::Kernel::Fft,
+        Kernel::Auto => choose_kernel(
+            n_samples,
+            Some(plant.n_states()),
+            plant.n_outputs(),
+            plant.n_inputs(),
+        ),
     }
 }
 

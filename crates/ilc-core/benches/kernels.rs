@@ -1,0 +1,66 @@
+//! Per-trial cost of each trial kernel as N grows: one job alone and a batch of 64 jobs.
+//!
+//! `cargo bench -p ilc-core --bench kernels -- --quick` (short measurement times). Each
+//! iteration is one closed-loop trial (`closed_loop`, e = S r - T w) of every job in the call;
+//! criterion's throughput is set in elements = jobs, so "elem/s" is trials per second per thread.
+//! The dense kernel stops at N = 4000 (its N x N operators are 2 x 128 MB at N = 4000 for SISO
+//! and 2 x 2 GB at N = 16000).
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use faer::{Mat, Par};
+use ilc_core::*;
+use std::time::Duration;
+
+fn e3(n: usize) -> DiscretePlant {
+    ContinuousPlant::from_rows(
+        &[vec![-2.0, 3.0], vec![0.0, 1.0]],
+        &[vec![1.0], vec![0.0]],
+        &[vec![2.0, 0.0]],
+        &[vec![1.0]],
+    )
+    .unwrap()
+    .zoh(2.0 / (n - 1) as f64)
+    .unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("closed_loop_trial");
+    group
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_millis(800))
+        .sample_size(10);
+    for n in [100usize, 201, 500, 1000, 4000, 16000] {
+        let plant = e3(n);
+        let k2 = Mat::from_fn(1, 1, |_, _| 0.1);
+        for kernel in [Kernel::DenseLifted, Kernel::StateSpace, Kernel::Fft] {
+            if kernel == Kernel::DenseLifted && n > 4000 {
+                continue;
+            }
+            let op = if kernel.needs_dense() {
+                Operator::new(&plant, n, Lead::Auto, &k2).unwrap()
+            } else {
+                Operator::new_structured(&plant, n, Lead::Auto, &k2).unwrap()
+            };
+            for jobs in [1usize, 64] {
+                let w = Mat::from_fn(n, jobs, |i, j| ((i + 3 * j) as f64 * 0.01).sin());
+                let sr = Mat::from_fn(n, jobs, |i, j| ((i * j) as f64 * 0.02).cos());
+                let mut e = Mat::<f64>::zeros(n, jobs);
+                let mut k = kernel.instantiate(&op);
+                group.throughput(Throughput::Elements(jobs as u64));
+                group.bench_with_input(
+                    BenchmarkId::new(format!("{}/jobs{jobs}", kernel.name()), n),
+                    &n,
+                    |b, _| {
+                        b.iter(|| {
+                            k.closed_loop(&op, w.as_ref(), sr.as_ref(), e.as_mut(), Par::Seq);
+                        })
+                    },
+                );
+            }
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
