@@ -7,12 +7,14 @@
 //! | 2  | bad input: invalid study file, unreadable study, bad command line or `--shard` value |
 //! | 3  | interrupted (Ctrl-C / SIGTERM): the run stopped after committing the jobs already finished; rerunning resumes |
 //! | 4  | the run finished, but some jobs could not be run (their rows say why); diverging or ill-posed jobs are results, not failures, and exit 0 |
+//! | 5  | `collect`: the results are incomplete (missing, duplicated or foreign jobs); the `sbatch --array=...` lines to rerun are printed |
 //! | 74 | I/O error on the output (disk full, permission, output folder locked by another run) |
 //! | 70 | internal error (a bug: please report it) |
 
 use std::process::ExitCode;
 
 use ilc_engine::EngineError;
+use ilc_slurm::SlurmError;
 use ilc_store::StoreError;
 use ilc_study::{ShardError, StudyError};
 
@@ -28,6 +30,8 @@ pub enum Exit {
     Interrupted = 3,
     /// 4: some jobs could not be run.
     JobFailures = 4,
+    /// 5: `collect` found the results incomplete.
+    Incomplete = 5,
     /// 70: internal error.
     Internal = 70,
     /// 74: I/O error on the output.
@@ -64,8 +68,23 @@ pub fn classify(err: &anyhow::Error) -> Exit {
                 StoreError::NotAResultsFolder { .. }
                 | StoreError::NoResults { .. }
                 | StoreError::StudyMismatch { .. }
-                | StoreError::SpecMismatch { .. } => Exit::BadInput,
+                | StoreError::SpecMismatch { .. }
+                | StoreError::WritersDisagree { .. }
+                | StoreError::FreshNeedsMainWriter { .. }
+                | StoreError::BadWriterId { .. } => Exit::BadInput,
                 _ => Exit::Io,
+            };
+        }
+        if let Some(e) = cause.downcast_ref::<SlurmError>() {
+            return match e {
+                SlurmError::Io { .. }
+                | SlurmError::Scontrol { .. }
+                | SlurmError::Squeue { .. }
+                | SlurmError::BadSqueueLine { .. } => Exit::Io,
+                SlurmError::ShardOutOfRange { .. } | SlurmError::DuplicatePlannedKey { .. } => {
+                    Exit::Internal
+                }
+                _ => Exit::BadInput,
             };
         }
         if let Some(e) = cause.downcast_ref::<EngineError>() {

@@ -18,7 +18,8 @@ use crate::exit::{classify, Exit};
 #[command(name = "ilc-sweep", version, about, long_about = None)]
 #[command(
     after_help = "Exit codes: 0 ok, 2 bad study or usage, 3 interrupted (finished jobs committed), \
-4 some jobs could not run, 74 output I/O error, 70 internal error."
+4 some jobs could not run, 5 collect: results incomplete (rerun commands printed), 74 output I/O error, \
+70 internal error."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -35,6 +36,12 @@ enum Command {
     Run(cmd::run::Args),
     /// Summarise a results folder: outcomes, the theorem's condition, bound violations.
     Summary(cmd::summary::Args),
+    /// Write sbatch scripts that run a study as a Slurm job array (one task per shard, one results folder).
+    Slurm(cmd::slurm::Args),
+    /// Check a Slurm run's results against the plan; print reruns of missing shards or write _SUCCESS.
+    Collect(cmd::collect::Args),
+    /// Show per-shard progress of a Slurm run (committed jobs, queue state).
+    Status(cmd::status::Args),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +63,9 @@ fn main() -> ExitCode {
         Command::Plan(a) => cmd::plan::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Summary(a) => cmd::summary::run(a),
+        Command::Slurm(a) => cmd::slurm::run(a),
+        Command::Collect(a) => cmd::collect::run(a),
+        Command::Status(a) => cmd::status::run(a),
     };
     match result {
         Ok(code) => code.into(),

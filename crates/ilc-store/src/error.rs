@@ -134,13 +134,15 @@ pub enum StoreError {
     },
     /// Another live process holds the folder's lock.
     #[error(
-        "{} is locked by a running ilc-sweep (pid {pid} on {hostname}, started {started}); \
+        "{} is locked by a running ilc-sweep (writer `{writer}`, pid {pid} on {hostname}, started {started}); \
          wait for it to finish or stop it, or choose another --out folder",
         dir.display()
     )]
     LockHeld {
         /// The results folder.
         dir: PathBuf,
+        /// The writer namespace whose lock is held (`main`, `shard-3-of-8`).
+        writer: String,
         /// Process id of the holder.
         pid: u32,
         /// Host of the holder.
@@ -153,11 +155,13 @@ pub enum StoreError {
         "{} is locked by pid {pid} on host {hostname} (started {started}), which cannot be checked from this host; \
          if no ilc-sweep runs there on this folder any more, delete {}",
         dir.display(),
-        dir.join(crate::layout::LOCK_FILE).display()
+        dir.join(crate::layout::lock_file_name(writer)).display()
     )]
     LockedOnOtherHost {
         /// The results folder.
         dir: PathBuf,
+        /// The writer namespace whose lock is held.
+        writer: String,
         /// Process id of the holder.
         pid: u32,
         /// Host of the holder.
@@ -200,6 +204,48 @@ pub enum StoreError {
     DuplicateJob {
         /// The job's key (hex).
         job_key: String,
+    },
+    /// A writer id that cannot name files.
+    #[error(
+        "`{id}` is not a valid writer id: use 1 to 100 letters, digits, `-` or `_`, starting with a letter \
+         or digit (and not `manifest`)"
+    )]
+    BadWriterId {
+        /// The id given.
+        id: String,
+    },
+    /// [`crate::OpenMode::Fresh`] was asked for by a writer other than `main` (one shard must not discard
+    /// the results of the others).
+    #[error(
+        "cannot start {} over from writer `{id}` (a shard): it would discard the other shards' results. \
+         Run once with --fresh and without --shard, or delete the folder, then run the shards",
+        dir.display()
+    )]
+    FreshNeedsMainWriter {
+        /// The results folder.
+        dir: PathBuf,
+        /// The writer that asked.
+        id: String,
+    },
+    /// Two writers' manifests in one folder disagree about the study or its layout.
+    #[error(
+        "{}: writer `{writer}` records {what} {}, writer `{other}` records {}; the folder mixes \
+         results of different studies. Re-run with --fresh (without --shard) or choose another folder",
+        dir.display(),
+        values.0,
+        values.1
+    )]
+    WritersDisagree {
+        /// The results folder.
+        dir: PathBuf,
+        /// One writer.
+        writer: String,
+        /// The writer it was compared with.
+        other: String,
+        /// What differs.
+        what: &'static str,
+        /// The first writer's value and the other writer's.
+        values: Box<(String, String)>,
     },
 }
 

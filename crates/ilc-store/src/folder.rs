@@ -8,10 +8,11 @@ use std::path::{Path, PathBuf};
 use crate::error::{io_err, Result, StoreError};
 use crate::key::JobKey;
 use crate::layout::{
-    fsync_dir, manifest_path, remove_file, rename, staging_dir, table_dir, LOCK_FILE, MANIFEST_DIR,
-    MANIFEST_FILE, STAGING_DIR,
+    fsync_dir, manifest_tmp_name, part_owner, remove_file, rename, staging_dir, table_dir,
+    writer_of_lock_file, writer_of_manifest_file, writer_staging_dir, MAIN_WRITER, MANIFEST_DIR,
+    STAGING_DIR,
 };
-use crate::manifest::Manifest;
+use crate::manifest::{manifest_writers, Manifest};
 use crate::part::read_job_keys;
 use crate::schema::{Table, TableSchemas};
 
@@ -34,7 +35,7 @@ fn is_lock_leftover(name: &str) -> bool {
 
 /// Classify `dir` (read-only).
 pub(crate) fn classify(dir: &Path) -> Result<FolderKind> {
-    if manifest_path(dir).exists() {
+    if !manifest_writers(dir)?.is_empty() {
         return Ok(FolderKind::Results);
     }
     let entries = match std::fs::read_dir(dir) {
@@ -50,7 +51,7 @@ pub(crate) fn classify(dir: &Path) -> Result<FolderKind> {
             .map_err(io_err("stat", entry.path()))?
             .is_dir();
         let ours = match name.as_str() {
-            LOCK_FILE => !is_dir,
+            n if writer_of_lock_file(n).is_some() => !is_dir,
             n if is_lock_leftover(n) => !is_dir,
             MANIFEST_DIR => is_dir && only_tmp_files(&entry.path())?,
             STAGING_DIR => is_dir,
@@ -58,6 +59,10 @@ pub(crate) fn classify(dir: &Path) -> Result<FolderKind> {
             _ => false,
         };
         if !ours {
+            // Another writer may have committed its first parts while we listed.
+            if !manifest_writers(dir)?.is_empty() {
+                return Ok(FolderKind::Results);
+            }
             return Ok(FolderKind::Foreign(name));
         }
     }
@@ -87,23 +92,27 @@ pub struct Recovery {
     pub warnings: Vec<String>,
 }
 
-/// Bring `dir` to exactly the state `manifest` describes. Must be called with the folder lock held.
-/// Table folders belong to the store: any file in them that the manifest does not list is deleted.
-pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
+/// Bring writer `id`'s namespace of `dir` to exactly the state its manifest `own` describes. Must be called
+/// with that writer's lock held. `all` is the union of every live manifest of the folder: a file listed
+/// there is never touched. Only files of this writer's namespace (part names carrying its id, its staging
+/// folder, its temporary manifest) and files that are no part file of any writer are cleaned up, so
+/// writers of other namespaces can be committing meanwhile.
+pub(crate) fn recover(dir: &Path, id: &str, own: &Manifest, all: &Manifest) -> Result<Recovery> {
     let mut rec = Recovery::default();
-    let sdir = staging_dir(dir);
+    let sdir = writer_staging_dir(dir, id);
     std::fs::create_dir_all(&sdir).map_err(io_err("create", &sdir))?;
     for table in Table::ALL {
         let tdir = table_dir(dir, table);
         std::fs::create_dir_all(&tdir).map_err(io_err("create", &tdir))?;
-        let listed: HashSet<&str> = manifest
+        let listed: HashSet<&str> = all
             .parts(table)
             .iter()
+            .chain(own.parts(table))
             .map(|p| p.file.as_str())
             .collect();
         let mut changed = false;
         // Roll forward first: a listed part present only in the staging folder was committed.
-        for part in manifest.parts(table) {
+        for part in own.parts(table) {
             let path = tdir.join(&part.file);
             let staged = sdir.join(&part.file);
             if !path.exists() && staged.exists() {
@@ -130,6 +139,11 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
                 ));
                 continue;
             }
+            // Another writer's uncommitted-looking part may be committed by it right now: leave it.
+            match part_owner(&name) {
+                Some(owner) if owner != id => continue,
+                _ => {}
+            }
             remove_file(&entry.path())?;
             rec.removed.push(entry.path());
             changed = true;
@@ -137,7 +151,7 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
         if changed {
             fsync_dir(&tdir)?;
         }
-        for part in manifest.parts(table) {
+        for part in own.parts(table) {
             let path = tdir.join(&part.file);
             let damaged = |reason: String| StoreError::CommittedPartDamaged {
                 path: path.clone(),
@@ -159,7 +173,8 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
             }
         }
     }
-    // Everything left in staging is uncommitted (or a copy of a part already moved).
+    // Everything left in this writer's staging is uncommitted (or a copy of a part already moved). The
+    // `main` writer's staging folder holds the other writers' staging folders: those are left alone.
     let mut staged_removed = false;
     for entry in std::fs::read_dir(&sdir).map_err(io_err("list", &sdir))? {
         let entry = entry.map_err(io_err("list", &sdir))?;
@@ -168,6 +183,9 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
             .map_err(io_err("stat", entry.path()))?
             .is_dir()
         {
+            if id == MAIN_WRITER {
+                continue;
+            }
             std::fs::remove_dir_all(entry.path()).map_err(io_err("remove", entry.path()))?;
         } else {
             remove_file(&entry.path())?;
@@ -178,18 +196,27 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
     if staged_removed {
         fsync_dir(&sdir)?;
     }
-    let mdir = dir.join(MANIFEST_DIR);
-    if mdir.exists() {
-        for entry in std::fs::read_dir(&mdir).map_err(io_err("list", &mdir))? {
-            let entry = entry.map_err(io_err("list", &mdir))?;
-            if entry.file_name() != MANIFEST_FILE
-                && entry
+    let tmp = dir.join(MANIFEST_DIR).join(manifest_tmp_name(id));
+    if remove_file(&tmp)? {
+        rec.removed.push(tmp);
+    }
+    if id == MAIN_WRITER {
+        // Other stray files in the manifest folder (not a manifest, not another writer's temporary).
+        let mdir = dir.join(MANIFEST_DIR);
+        if let Ok(entries) = std::fs::read_dir(&mdir) {
+            for entry in entries {
+                let entry = entry.map_err(io_err("list", &mdir))?;
+                let name = entry.file_name().to_string_lossy().into_owned();
+                let is_file = entry
                     .file_type()
                     .map_err(io_err("stat", entry.path()))?
-                    .is_file()
-            {
-                remove_file(&entry.path())?;
-                rec.removed.push(entry.path());
+                    .is_file();
+                let keep = writer_of_manifest_file(&name).is_some()
+                    || (name.starts_with('.') && name.ends_with(".json.tmp"));
+                if is_file && !keep {
+                    remove_file(&entry.path())?;
+                    rec.removed.push(entry.path());
+                }
             }
         }
     }
@@ -197,13 +224,75 @@ pub(crate) fn recover(dir: &Path, manifest: &Manifest) -> Result<Recovery> {
         let entry = entry.map_err(io_err("list", dir))?;
         let name = entry.file_name().to_string_lossy().into_owned();
         // Only the leftovers of lock attempts by processes that are gone would linger; a concurrent
-        // acquirer's temporary is removed by it within microseconds, so removing one here is harmless.
+        // acquirer's temporary is removed by it within microseconds, so one older than a minute is stale.
         if name.starts_with(".lock-stale-") && name.ends_with(".tmp") {
-            remove_file(&entry.path())?;
-            rec.removed.push(entry.path());
+            let old = entry
+                .metadata()
+                .ok()
+                .and_then(|m| m.modified().ok())
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|age| age.as_secs() >= 60);
+            if old {
+                remove_file(&entry.path())?;
+                rec.removed.push(entry.path());
+            }
         }
     }
     Ok(rec)
+}
+
+/// Remove committed-looking files of namespaces that no live manifest lists (what a crash of `--fresh` or
+/// of compaction between its commit and its clean-up leaves). Only safe with every writer's lock held.
+pub(crate) fn remove_unlisted_parts(dir: &Path, all: &Manifest) -> Result<Vec<PathBuf>> {
+    let mut removed = Vec::new();
+    for table in Table::ALL {
+        let tdir = table_dir(dir, table);
+        let listed: HashSet<&str> = all.parts(table).iter().map(|p| p.file.as_str()).collect();
+        let Ok(entries) = std::fs::read_dir(&tdir) else {
+            continue;
+        };
+        for entry in entries {
+            let entry = entry.map_err(io_err("list", &tdir))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let is_file = entry
+                .file_type()
+                .map_err(io_err("stat", entry.path()))?
+                .is_file();
+            if is_file && !listed.contains(name.as_str()) {
+                remove_file(&entry.path())?;
+                removed.push(entry.path());
+            }
+        }
+    }
+    Ok(removed)
+}
+
+/// Every writer id the folder knows of: those with a manifest file or a lock file (`main` first).
+pub(crate) fn known_writers(dir: &Path) -> Result<Vec<String>> {
+    let mut ids = manifest_writers(dir)?;
+    for entry in std::fs::read_dir(dir).map_err(io_err("list", dir))? {
+        let entry = entry.map_err(io_err("list", dir))?;
+        if let Some(id) = writer_of_lock_file(&entry.file_name().to_string_lossy()) {
+            if !ids.contains(&id) {
+                ids.push(id);
+            }
+        }
+    }
+    let sdir = staging_dir(dir);
+    if let Ok(entries) = std::fs::read_dir(&sdir) {
+        for entry in entries {
+            let entry = entry.map_err(io_err("list", &sdir))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if entry.file_type().is_ok_and(|t| t.is_dir())
+                && crate::layout::validate_writer_id(&name).is_ok()
+                && !ids.contains(&name)
+            {
+                ids.push(name);
+            }
+        }
+    }
+    ids.sort_by(|a, b| (a != MAIN_WRITER, a).cmp(&(b != MAIN_WRITER, b)));
+    Ok(ids)
 }
 
 /// Committed job keys: the `job_key` column of every committed `jobs` part (the jobs table is the one
@@ -216,7 +305,16 @@ pub(crate) fn load_keys(
     let mut keys = HashSet::with_capacity(manifest.committed_jobs as usize);
     let mut duplicates = 0;
     for part in manifest.parts(Table::Jobs) {
-        let path = table_dir(dir, Table::Jobs).join(&part.file);
+        let mut path = table_dir(dir, Table::Jobs).join(&part.file);
+        if !path.exists() {
+            // Committed by another writer a moment ago and not yet moved out of its staging folder.
+            if let Some(owner) = part_owner(&part.file) {
+                let staged = writer_staging_dir(dir, &owner).join(&part.file);
+                if staged.exists() {
+                    path = staged;
+                }
+            }
+        }
         let found = read_job_keys(&path, &schemas.jobs)?;
         if found.len() as u64 != part.rows {
             return Err(StoreError::CommittedPartDamaged {

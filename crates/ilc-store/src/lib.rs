@@ -88,10 +88,11 @@ pub mod writer;
 pub use error::{Result, StoreError};
 pub use folder::Recovery;
 pub use key::{job_key_hex, parse_job_key_hex, JobKey};
+pub use layout::{parse_shard_writer_id, shard_writer_id, MAIN_WRITER};
 pub use lock::{FolderLock, LockInfo};
-pub use manifest::{read_manifest, Manifest, PartEntry};
+pub use manifest::{read_live_manifests, read_manifest, Absorbed, Manifest, PartEntry};
 pub use part::PartFormat;
-pub use reader::{compact, CompactReport, ResultsReader, Summary, TableRows};
+pub use reader::{compact, recover_all, CompactReport, ResultsReader, Summary, TableRows};
 pub use record::{CurveRows, JobRecord, JobRow, SignalRows};
 pub use schema::{
     curves_schema, jobs_schema, lambda_norm_name, lp_norm_name, signals_schema, NormSet,

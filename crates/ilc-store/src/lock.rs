@@ -1,4 +1,5 @@
-//! The folder lock `DIR/_lock`: one writer per results folder. The file holds the holder's pid, host, start
+//! Writer locks: `DIR/_lock` for the `main` writer, `DIR/_lock.<id>` for writer `<id>` (one process per
+//! writer namespace; several namespaces can write one folder at once). The file holds the holder's pid, host, start
 //! time and (on Linux) the kernel's start tick of that pid, so a lock left by a dead process — or by a pid
 //! since reused by another program — is recognised as stale and taken over.
 
@@ -11,7 +12,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{io_err, Result, StoreError};
-use crate::layout::LOCK_FILE;
+use crate::layout::{lock_file_name, MAIN_WRITER};
 
 /// What the lock file records about its holder.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -127,7 +128,17 @@ impl FolderLock {
     /// host) is taken over and returned as the second value so the caller can say so; a live one, or one
     /// held on another host, is a typed error.
     pub fn acquire(dir: &Path, tool_version: &str) -> Result<(FolderLock, Option<LockInfo>)> {
-        let path = dir.join(LOCK_FILE);
+        Self::acquire_writer(dir, MAIN_WRITER, tool_version)
+    }
+
+    /// Take the lock of writer `writer` in results folder `dir` (`DIR/_lock.<writer>`, `DIR/_lock` for
+    /// `main`), with the same stale-lock detection as [`FolderLock::acquire`].
+    pub fn acquire_writer(
+        dir: &Path,
+        writer: &str,
+        tool_version: &str,
+    ) -> Result<(FolderLock, Option<LockInfo>)> {
+        let path = dir.join(lock_file_name(writer));
         let info = LockInfo::current(tool_version);
         let text = serde_json::to_string_pretty(&info).expect("lock info serialises");
         let mut took_over = None;
@@ -142,6 +153,7 @@ impl FolderLock {
             if holder.hostname != info.hostname {
                 return Err(StoreError::LockedOnOtherHost {
                     dir: dir.to_path_buf(),
+                    writer: writer.to_string(),
                     pid: holder.pid,
                     started: holder.started_utc(),
                     hostname: holder.hostname,
@@ -150,6 +162,7 @@ impl FolderLock {
             if holder_alive(&holder) {
                 return Err(StoreError::LockHeld {
                     dir: dir.to_path_buf(),
+                    writer: writer.to_string(),
                     pid: holder.pid,
                     started: holder.started_utc(),
                     hostname: holder.hostname,
@@ -174,6 +187,7 @@ impl FolderLock {
                 return Err(match other {
                     Some(o) => StoreError::LockHeld {
                         dir: dir.to_path_buf(),
+                        writer: writer.to_string(),
                         pid: o.pid,
                         started: o.started_utc(),
                         hostname: o.hostname,

@@ -1,14 +1,25 @@
-//! The manifest: the one file whose atomic replacement commits work. It names the study (canonical text and
-//! hash), the table layout, and every committed part file with its row count and byte size.
+//! The manifest: the one file whose atomic replacement commits a writer's work. It names the study
+//! (canonical text and hash), the table layout, and every committed part file of its writer with its row
+//! count and byte size. A folder has one manifest per writer namespace (`_manifest/manifest.json` for
+//! `main`, `_manifest/<id>.json` for the others); its committed state is their union.
+//!
+//! Compaction merges every writer's parts into `main` in one commit of `main`'s manifest, which records
+//! in [`Manifest::absorbed`] the generation of each writer manifest it took over; a writer manifest whose
+//! generation is not newer than that is ignored (so a crash before the absorbed files are deleted never
+//! shows their rows twice).
 
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{io_err, Result, StoreError};
-use crate::layout::{fsync_dir, manifest_path, rename, MANIFEST_DIR, MANIFEST_TMP};
+use crate::layout::{
+    fsync_dir, manifest_tmp_name, rename, writer_manifest_path, writer_of_manifest_file,
+    MAIN_WRITER, MANIFEST_DIR,
+};
 use crate::schema::{NormSet, SignalLayout, Table, SCHEMA_VERSION};
 
 /// Value of [`Manifest::format`]: what makes a folder recognisably an ilc-sweep results folder.
@@ -59,6 +70,20 @@ pub struct Manifest {
     pub curves_parts: Vec<PartEntry>,
     /// Committed `signals` part files.
     pub signals_parts: Vec<PartEntry>,
+    /// Writer manifests taken over by compaction (only in `main`'s manifest): writer id to the generation
+    /// and next part number it had. A manifest of that writer with a generation not above it is ignored.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub absorbed: BTreeMap<String, Absorbed>,
+}
+
+/// What `main` recorded about a writer manifest it absorbed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Absorbed {
+    /// The absorbed manifest's generation.
+    pub generation: u64,
+    /// Its next part number (a writer re-created under that id continues from here, so names never repeat).
+    pub next_part: u64,
 }
 
 impl Manifest {
@@ -84,6 +109,7 @@ impl Manifest {
             jobs_parts: Vec::new(),
             curves_parts: Vec::new(),
             signals_parts: Vec::new(),
+            absorbed: BTreeMap::new(),
         }
     }
 
@@ -110,40 +136,170 @@ impl Manifest {
     }
 }
 
-/// Read the manifest of `dir`; `Ok(None)` when there is none.
-pub fn read_manifest(dir: &Path) -> Result<Option<Manifest>> {
-    let path = manifest_path(dir);
-    let text = match std::fs::read_to_string(&path) {
+/// Parse the manifest file at `path`; `Ok(None)` when there is none.
+fn read_manifest_file(path: &Path) -> Result<Option<Manifest>> {
+    let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(io_err("read", &path)(e)),
+        Err(e) => return Err(io_err("read", path)(e)),
     };
     let manifest: Manifest =
         serde_json::from_str(&text).map_err(|e| StoreError::CorruptManifest {
-            path: path.clone(),
+            path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
     if manifest.format != FORMAT {
         return Err(StoreError::CorruptManifest {
-            path,
+            path: path.to_path_buf(),
             reason: format!("format is `{}`, not `{FORMAT}`", manifest.format),
         });
     }
     Ok(Some(manifest))
 }
 
-/// Atomically replace the manifest of `dir`: write a temporary file, fsync it, rename it over the manifest,
-/// fsync the folder. Once this returns, the commit is durable; if it fails, the previous manifest stands.
-pub(crate) fn write_manifest(dir: &Path, manifest: &Manifest) -> Result<()> {
+/// Read the manifest of writer `id` in `dir` as it is on disk (absorbed or not); `Ok(None)` when there is
+/// none.
+pub fn read_writer_manifest(dir: &Path, id: &str) -> Result<Option<Manifest>> {
+    read_manifest_file(&writer_manifest_path(dir, id))
+}
+
+/// Writer ids that have a manifest file in `dir` (`main` first, then by name).
+pub fn manifest_writers(dir: &Path) -> Result<Vec<String>> {
+    let mdir = dir.join(MANIFEST_DIR);
+    let entries = match std::fs::read_dir(&mdir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => return Ok(Vec::new()),
+        Err(e) => return Err(io_err("list", &mdir)(e)),
+    };
+    let mut ids = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(io_err("list", &mdir))?;
+        if let Some(id) = writer_of_manifest_file(&entry.file_name().to_string_lossy()) {
+            ids.push(id);
+        }
+    }
+    ids.sort_by(|a, b| (a != MAIN_WRITER, a).cmp(&(b != MAIN_WRITER, b)));
+    Ok(ids)
+}
+
+/// Whether `main`'s manifest says the manifest of writer `id` at `generation` was absorbed by compaction.
+pub(crate) fn is_absorbed(main: Option<&Manifest>, id: &str, generation: u64) -> bool {
+    id != MAIN_WRITER
+        && main
+            .and_then(|m| m.absorbed.get(id))
+            .is_some_and(|a| generation <= a.generation)
+}
+
+/// The live manifests of `dir`, `main` first: every writer's manifest except those absorbed by compaction.
+/// A writer that has no manifest yet (or whose manifest was absorbed) is absent. A manifest removed
+/// between listing and reading (absorbed meanwhile) is skipped.
+pub fn read_live_manifests(dir: &Path) -> Result<Vec<(String, Manifest)>> {
+    let ids = manifest_writers(dir)?;
+    let main = read_writer_manifest(dir, MAIN_WRITER)?;
+    let mut out = Vec::new();
+    for id in ids {
+        let m = if id == MAIN_WRITER {
+            main.clone()
+        } else {
+            read_writer_manifest(dir, &id)?
+        };
+        let Some(m) = m else { continue };
+        if is_absorbed(main.as_ref(), &id, m.generation) {
+            continue;
+        }
+        out.push((id, m));
+    }
+    Ok(out)
+}
+
+/// Check that writer `id`'s manifest `m` describes the same study and layout as `base` (writer `base_id`).
+pub(crate) fn check_same_study(
+    dir: &Path,
+    (id, m): (&str, &Manifest),
+    (base_id, base): (&str, &Manifest),
+) -> Result<()> {
+    let differ = |what: &'static str, found: String, expected: String| {
+        Err(StoreError::WritersDisagree {
+            dir: dir.to_path_buf(),
+            writer: id.to_string(),
+            other: base_id.to_string(),
+            what,
+            values: Box::new((found, expected)),
+        })
+    };
+    if m.study_hash != base.study_hash {
+        return differ("study hash", m.study_hash.clone(), base.study_hash.clone());
+    }
+    if m.schema_version != base.schema_version {
+        return differ(
+            "schema version",
+            m.schema_version.to_string(),
+            base.schema_version.to_string(),
+        );
+    }
+    if m.norms != base.norms {
+        return differ(
+            "recorded norms",
+            m.norms.names().join(","),
+            base.norms.names().join(","),
+        );
+    }
+    if m.signals != base.signals {
+        return differ(
+            "signal channels",
+            format!("{:?}", m.signals),
+            format!("{:?}", base.signals),
+        );
+    }
+    Ok(())
+}
+
+/// The union of live manifests (see [`read_live_manifests`]): one manifest listing every committed part
+/// of every writer, its `committed_jobs` and `generation` summed. All writers must record the same study
+/// ([`StoreError::WritersDisagree`] otherwise).
+pub(crate) fn union_manifest(dir: &Path, live: &[(String, Manifest)]) -> Result<Option<Manifest>> {
+    let Some((base_id, base)) = live.first() else {
+        return Ok(None);
+    };
+    let mut union = base.clone();
+    for (id, m) in &live[1..] {
+        check_same_study(dir, (id, m), (base_id, base))?;
+        union.generation += m.generation;
+        union.committed_jobs += m.committed_jobs;
+        union.jobs_parts.extend(m.jobs_parts.iter().cloned());
+        union.curves_parts.extend(m.curves_parts.iter().cloned());
+        union.signals_parts.extend(m.signals_parts.iter().cloned());
+    }
+    Ok(Some(union))
+}
+
+/// Read the committed state of `dir`: the union of every writer's live manifest (for a folder written by
+/// one unsharded run, just `_manifest/manifest.json`); `Ok(None)` when there is none. Its `parts` list
+/// every committed part file of every writer, `committed_jobs` counts them all.
+pub fn read_manifest(dir: &Path) -> Result<Option<Manifest>> {
+    union_manifest(dir, &read_live_manifests(dir)?)
+}
+
+/// Atomically replace the manifest of writer `id` in `dir`: write a temporary file, fsync it, rename it
+/// over the manifest, fsync the folder. Once this returns, the commit is durable; if it fails, the
+/// previous manifest stands.
+pub(crate) fn write_manifest(dir: &Path, id: &str, manifest: &Manifest) -> Result<()> {
     let mdir = dir.join(MANIFEST_DIR);
     std::fs::create_dir_all(&mdir).map_err(io_err("create", &mdir))?;
-    let tmp = mdir.join(MANIFEST_TMP);
+    let tmp = mdir.join(manifest_tmp_name(id));
     let text = serde_json::to_string_pretty(manifest).expect("manifest serialises");
     let mut f = File::create(&tmp).map_err(io_err("create", &tmp))?;
     f.write_all(text.as_bytes())
         .map_err(io_err("write", &tmp))?;
     f.sync_all().map_err(io_err("fsync", &tmp))?;
     drop(f);
-    rename(&tmp, &manifest_path(dir))?;
+    rename(&tmp, &writer_manifest_path(dir, id))?;
     fsync_dir(&mdir)
+}
+
+/// Remove the manifest of writer `id` (after `main` absorbed it); returns its path if it existed.
+pub(crate) fn remove_writer_manifest(dir: &Path, id: &str) -> Result<Option<PathBuf>> {
+    let path = writer_manifest_path(dir, id);
+    Ok(crate::layout::remove_file(&path)?.then_some(path))
 }

@@ -80,7 +80,9 @@ pub(crate) fn merge_parts<T: TableRow>(
     let parts = next.parts_mut(table);
     parts.retain(|p| !victims.iter().any(|v| v.file == p.file));
     parts.extend(staged.iter().map(|s| s.entry.clone()));
-    if let Err(e) = sync_staging(dir).and_then(|()| write_manifest(dir, &next)) {
+    if let Err(e) =
+        sync_staging(dir, &ctx.writer).and_then(|()| write_manifest(dir, &ctx.writer, &next))
+    {
         discard(&staged);
         return Err(e);
     }

@@ -6,12 +6,13 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Result, StoreError};
-use crate::folder::recover;
-use crate::folder::Recovery;
+use crate::folder::{known_writers, recover, remove_unlisted_parts, Recovery};
 use crate::key::JobKey;
-use crate::layout::{staging_dir, table_dir};
+use crate::layout::{part_owner, table_dir, writer_staging_dir, MAIN_WRITER};
 use crate::lock::FolderLock;
-use crate::manifest::{read_manifest, Manifest};
+use crate::manifest::{
+    read_live_manifests, remove_writer_manifest, union_manifest, write_manifest, Absorbed, Manifest,
+};
 use crate::merge::merge_table;
 use crate::part::{read_job_keys, FileMeta};
 use crate::record::{CurveRows, JobRow, SignalRows};
@@ -20,25 +21,31 @@ use crate::schema::{Table, TableSchemas, SCHEMA_VERSION};
 use crate::sink::WriteCtx;
 use crate::writer::WriterOptions;
 
-fn read_committed_manifest(dir: &Path) -> Result<Manifest> {
-    let manifest = read_manifest(dir)?.ok_or_else(|| StoreError::NoResults {
+/// The live manifests of `dir` and their union ([`StoreError::NoResults`] if there is none).
+fn read_committed(dir: &Path) -> Result<(Vec<(String, Manifest)>, Manifest)> {
+    let live = read_live_manifests(dir)?;
+    for (_, m) in &live {
+        if m.schema_version != SCHEMA_VERSION {
+            return Err(StoreError::SchemaVersion {
+                dir: dir.to_path_buf(),
+                found: m.schema_version,
+                supported: SCHEMA_VERSION,
+            });
+        }
+    }
+    let union = union_manifest(dir, &live)?.ok_or_else(|| StoreError::NoResults {
         dir: dir.to_path_buf(),
     })?;
-    if manifest.schema_version != SCHEMA_VERSION {
-        return Err(StoreError::SchemaVersion {
-            dir: dir.to_path_buf(),
-            found: manifest.schema_version,
-            supported: SCHEMA_VERSION,
-        });
-    }
-    Ok(manifest)
+    Ok((live, union))
 }
 
-/// Read-only view of a results folder's committed state. Takes no lock and changes nothing, so it can be
-/// used while a run is writing (it sees the commit current when it was opened).
+/// Read-only view of a results folder's committed state: the union of every writer's manifest. Takes no
+/// lock and changes nothing, so it can be used while runs are writing (it sees, per writer, the commit
+/// current when it was opened).
 #[derive(Debug, Clone)]
 pub struct ResultsReader {
     dir: PathBuf,
+    writers: Vec<(String, Manifest)>,
     manifest: Manifest,
     schemas: TableSchemas,
 }
@@ -47,13 +54,49 @@ impl ResultsReader {
     /// Open `dir` ([`StoreError::NoResults`] if it has no manifest).
     pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
-        let manifest = read_committed_manifest(&dir)?;
+        let (writers, manifest) = read_committed(&dir)?;
         let schemas = TableSchemas::new(manifest.norms.clone(), manifest.signals);
         Ok(Self {
             dir,
+            writers,
             manifest,
             schemas,
         })
+    }
+
+    /// The live manifest of each writer (`main` first), as read when the reader was opened.
+    pub fn writers(&self) -> &[(String, Manifest)] {
+        &self.writers
+    }
+
+    /// Committed job keys of each writer (`main` first); a key committed by two writers appears under both.
+    pub fn committed_keys_by_writer(&self) -> Result<Vec<(String, Vec<JobKey>)>> {
+        let mut out = Vec::with_capacity(self.writers.len());
+        for (id, m) in &self.writers {
+            let mut keys = Vec::with_capacity(m.committed_jobs as usize);
+            for p in m.parts(Table::Jobs) {
+                keys.extend(read_job_keys(
+                    &self.part_path(Table::Jobs, &p.file),
+                    &self.schemas.jobs,
+                )?);
+            }
+            out.push((id.clone(), keys));
+        }
+        Ok(out)
+    }
+
+    fn part_path(&self, table: Table, file: &str) -> PathBuf {
+        let path = table_dir(&self.dir, table).join(file);
+        if path.exists() {
+            return path;
+        }
+        let owner = part_owner(file).unwrap_or_else(|| MAIN_WRITER.to_string());
+        let tmp = writer_staging_dir(&self.dir, &owner).join(file);
+        if tmp.exists() {
+            tmp
+        } else {
+            path
+        }
     }
 
     /// The folder.
@@ -61,7 +104,7 @@ impl ResultsReader {
         &self.dir
     }
 
-    /// The committed manifest.
+    /// The union of the committed manifests (all writers' parts; `committed_jobs` summed).
     pub fn manifest(&self) -> &Manifest {
         &self.manifest
     }
@@ -71,23 +114,14 @@ impl ResultsReader {
         &self.schemas
     }
 
-    /// Paths of the committed part files of `table`. A part committed just before a crash may still sit in
-    /// the staging folder (until the next open for writing moves it); that path is returned then.
+    /// Paths of the committed part files of `table` (of all writers). A part committed just before a crash
+    /// may still sit in its writer's staging folder (until that writer's next open moves it); that path is
+    /// returned then.
     pub fn part_paths(&self, table: Table) -> Vec<PathBuf> {
-        let tdir = table_dir(&self.dir, table);
-        let sdir = staging_dir(&self.dir);
         self.manifest
             .parts(table)
             .iter()
-            .map(|p| {
-                let path = tdir.join(&p.file);
-                let tmp = sdir.join(&p.file);
-                if !path.exists() && tmp.exists() {
-                    tmp
-                } else {
-                    path
-                }
-            })
+            .map(|p| self.part_path(table, &p.file))
             .collect()
     }
 
@@ -292,23 +326,111 @@ pub struct CompactReport {
     pub recovery: Recovery,
 }
 
-/// Merge all committed part files of every table of `dir` into as few files as
-/// [`WriterOptions::target_part_rows`] allows, each sorted by (job key, trial), under the folder lock.
-/// The manifest is replaced atomically per table; a crash at any point leaves the folder readable, with
-/// nothing lost or doubled once it is next opened.
+/// Hold every writer's lock of `dir` (refused with [`StoreError::LockHeld`] while any writer runs) and
+/// bring every namespace to its committed state: crash leftovers of all writers removed, committed parts
+/// rolled forward, and files no live manifest lists deleted from the table folders (after this, the table
+/// folders hold exactly the committed parts). Returns the locks (held until dropped) and what was done.
+fn lock_and_recover_all(dir: &Path, tool_version: &str) -> Result<(Vec<FolderLock>, Recovery)> {
+    read_committed(dir)?;
+    let mut locks = vec![FolderLock::acquire_writer(dir, MAIN_WRITER, tool_version)?.0];
+    for id in known_writers(dir)? {
+        if id != MAIN_WRITER {
+            locks.push(FolderLock::acquire_writer(dir, &id, tool_version)?.0);
+        }
+    }
+    let (live, union) = read_committed(dir)?;
+    let mut rec = Recovery::default();
+    for id in known_writers(dir)? {
+        let own = live
+            .iter()
+            .find(|(w, _)| *w == id)
+            .map(|(_, m)| m.clone())
+            .unwrap_or_else(|| {
+                let mut m = union.clone();
+                m.jobs_parts.clear();
+                m.curves_parts.clear();
+                m.signals_parts.clear();
+                m
+            });
+        let r = recover(dir, &id, &own, &union)?;
+        rec.removed.extend(r.removed);
+        rec.rolled_forward.extend(r.rolled_forward);
+        rec.warnings.extend(r.warnings);
+        if id != MAIN_WRITER && !live.iter().any(|(w, _)| *w == id) {
+            // A writer with nothing committed: its (now empty) staging folder goes too.
+            let _ = std::fs::remove_dir(writer_staging_dir(dir, &id));
+        }
+    }
+    rec.removed.extend(remove_unlisted_parts(dir, &union)?);
+    Ok((locks, rec))
+}
+
+/// Clean up a results folder that no writer is using: every writer's crash leftovers go and the table
+/// folders end up holding exactly the committed part files (what `ilc-sweep collect` does before it
+/// declares a folder complete). Refused with [`StoreError::LockHeld`] while any writer runs.
+pub fn recover_all(dir: impl AsRef<Path>, tool_version: &str) -> Result<Recovery> {
+    Ok(lock_and_recover_all(dir.as_ref(), tool_version)?.1)
+}
+
+/// Merge all committed part files of every writer and every table of `dir` into the `main` namespace, in
+/// as few files as [`WriterOptions::target_part_rows`] allows, each sorted by (job key, trial), under every
+/// writer's lock (refused with [`StoreError::LockHeld`] while any writer runs). First one commit of `main`'s
+/// manifest adopts the other writers' parts (recording them as absorbed, so their manifests no longer
+/// count), then each table is merged with an atomic manifest replacement; a crash at any point leaves the
+/// folder readable, with nothing lost or doubled once it is next opened.
 pub fn compact(
     dir: impl AsRef<Path>,
     tool_version: &str,
     options: &WriterOptions,
 ) -> Result<CompactReport> {
     let dir = dir.as_ref();
-    read_committed_manifest(dir)?;
-    let (_lock, _) = FolderLock::acquire(dir, tool_version)?;
-    let mut manifest = read_committed_manifest(dir)?;
+    let (_locks, recovery) = lock_and_recover_all(dir, tool_version)?;
+    let (live, _) = read_committed(dir)?;
+    let mut manifest = match live.iter().find(|(id, _)| id == MAIN_WRITER) {
+        Some((_, m)) => m.clone(),
+        None => {
+            let (_, first) = &live[0];
+            let mut m = first.clone();
+            m.generation = 0;
+            m.next_part = 1;
+            m.committed_jobs = 0;
+            m.jobs_parts.clear();
+            m.curves_parts.clear();
+            m.signals_parts.clear();
+            m.absorbed.clear();
+            m
+        }
+    };
     let mut report = CompactReport {
-        recovery: recover(dir, &manifest)?,
+        recovery,
         ..CompactReport::default()
     };
+    let others: Vec<&(String, Manifest)> =
+        live.iter().filter(|(id, _)| id != MAIN_WRITER).collect();
+    if !others.is_empty() {
+        for (id, m) in &others {
+            crate::manifest::check_same_study(dir, (id, m), (MAIN_WRITER, &manifest))?;
+            manifest.committed_jobs += m.committed_jobs;
+            for table in Table::ALL {
+                manifest
+                    .parts_mut(table)
+                    .extend(m.parts(table).iter().cloned());
+            }
+            manifest.absorbed.insert(
+                id.clone(),
+                Absorbed {
+                    generation: m.generation,
+                    next_part: m.next_part,
+                },
+            );
+        }
+        manifest.generation += 1;
+        write_manifest(dir, MAIN_WRITER, &manifest)?;
+        for (id, _) in &others {
+            remove_writer_manifest(dir, id)?;
+            let _ = std::fs::remove_dir(writer_staging_dir(dir, id));
+        }
+    }
     let bytes = |m: &Manifest| {
         Table::ALL
             .iter()
@@ -326,6 +448,7 @@ pub fn compact(
             tool_version: tool_version.to_string(),
         },
         batch_rows: options.batch_rows.max(1),
+        writer: MAIN_WRITER.to_string(),
     };
     for (i, table) in Table::ALL.into_iter().enumerate() {
         let victims = manifest.parts(table).to_vec();

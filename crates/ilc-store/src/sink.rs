@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::Result;
 use crate::key::JobKey;
-use crate::layout::{fsync_dir, part_name, remove_file, rename, staging_dir, table_dir};
+use crate::layout::{fsync_dir, part_name, remove_file, rename, table_dir, writer_staging_dir};
 use crate::manifest::PartEntry;
 use crate::part::{FileMeta, PartFormat, PartWriter};
 use crate::rows::TableRow;
@@ -20,6 +20,8 @@ pub(crate) struct WriteCtx {
     pub format: PartFormat,
     pub meta: FileMeta,
     pub batch_rows: usize,
+    /// The writer namespace: names the part files, the staging folder and the manifest.
+    pub writer: String,
 }
 
 /// A complete, fsynced part file in the staging folder, not yet listed in the manifest.
@@ -33,8 +35,8 @@ pub(crate) struct StagedPart {
 
 /// Make the staged files' folder entries durable: done once before the manifest commit, so a committed
 /// part can always be found after a crash.
-pub(crate) fn sync_staging(dir: &Path) -> Result<()> {
-    fsync_dir(&staging_dir(dir))
+pub(crate) fn sync_staging(dir: &Path, writer: &str) -> Result<()> {
+    fsync_dir(&writer_staging_dir(dir, writer))
 }
 
 /// Move committed staged parts into their table folders. Not fsynced on purpose: the manifest already made
@@ -160,9 +162,9 @@ impl<'a, T: TableRow> PartSink<'a, T> {
     }
 
     fn open_next(&mut self) -> Result<()> {
-        let name = part_name(*self.next_part);
+        let name = part_name(&self.ctx.writer, *self.next_part);
         *self.next_part += 1;
-        let tmp = staging_dir(self.dir).join(&name);
+        let tmp = writer_staging_dir(self.dir, &self.ctx.writer).join(&name);
         let writer = PartWriter::create(
             tmp,
             self.ctx.schemas.get(T::TABLE),
@@ -199,7 +201,7 @@ impl<'a, T: TableRow> PartSink<'a, T> {
             let (rows, bytes) = c.writer.finish()?;
             self.staged.push(StagedPart {
                 table: T::TABLE,
-                tmp: staging_dir(self.dir).join(&c.name),
+                tmp: writer_staging_dir(self.dir, &self.ctx.writer).join(&c.name),
                 path: table_dir(self.dir, T::TABLE).join(&c.name),
                 entry: PartEntry {
                     file: c.name,
@@ -219,7 +221,7 @@ impl<T: TableRow> Drop for PartSink<'_, T> {
     fn drop(&mut self) {
         discard(&self.staged);
         if let Some(c) = self.current.take() {
-            let tmp = staging_dir(self.dir).join(&c.name);
+            let tmp = writer_staging_dir(self.dir, &self.ctx.writer).join(&c.name);
             drop(c);
             let _ = remove_file(&tmp);
         }

@@ -5,10 +5,16 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use crate::error::{io_err, Result, StoreError};
-use crate::folder::{classify, load_keys, recover, FolderKind, Recovery};
+use crate::folder::{
+    classify, known_writers, load_keys, recover, remove_unlisted_parts, FolderKind, Recovery,
+};
 use crate::key::{job_key_hex, JobKey};
+use crate::layout::{fsync_dir, validate_writer_id, writer_staging_dir, MAIN_WRITER, MANIFEST_DIR};
 use crate::lock::{FolderLock, LockInfo};
-use crate::manifest::{read_manifest, write_manifest, Manifest};
+use crate::manifest::{
+    manifest_writers, read_live_manifests, read_writer_manifest, remove_writer_manifest,
+    union_manifest, write_manifest, Manifest,
+};
 use crate::merge::{merge_table, tiered_victims};
 use crate::part::{FileMeta, PartFormat};
 use crate::record::{CurveRows, JobRecord, JobRow, SignalRows};
@@ -122,29 +128,54 @@ pub struct ResultsWriter {
 }
 
 impl ResultsWriter {
-    /// Open results folder `dir` for writing (creating it if needed).
-    ///
-    /// - A folder that exists, is not empty and has no ilc-sweep manifest is refused
-    ///   ([`StoreError::NotAResultsFolder`]) in every mode; nothing in it is touched.
-    /// - The folder lock is taken first; a live holder is [`StoreError::LockHeld`], a dead one is taken over.
-    /// - [`OpenMode::Resume`]: the study hash must match ([`StoreError::StudyMismatch`] otherwise); committed
-    ///   keys are loaded for [`ResultsWriter::is_committed`].
-    /// - [`OpenMode::Fresh`]: an empty manifest is committed first, then every old part is deleted.
-    /// - In both modes leftovers of a crash are cleaned up (never read) and committed parts caught between
-    ///   commit and rename are rolled forward.
+    /// Open results folder `dir` for writing as the `main` writer (an unsharded run); see
+    /// [`ResultsWriter::open_as`].
     pub fn open(
         dir: impl AsRef<Path>,
         spec: ResultsSpec,
         mode: OpenMode,
         options: WriterOptions,
     ) -> Result<(Self, OpenReport)> {
+        Self::open_as(dir, spec, mode, options, MAIN_WRITER)
+    }
+
+    /// Open results folder `dir` for writing as writer `writer` (creating the folder if needed). Writers
+    /// with different ids can write one folder at the same time (one per shard: [`crate::layout::shard_writer_id`]); each
+    /// has its own manifest, lock, staging folder and part-file names.
+    ///
+    /// - A folder that exists, is not empty and has no ilc-sweep manifest is refused
+    ///   ([`StoreError::NotAResultsFolder`]) in every mode; nothing in it is touched.
+    /// - The writer's lock is taken first; a live holder is [`StoreError::LockHeld`], a dead one is taken
+    ///   over.
+    /// - [`OpenMode::Resume`]: every writer's manifest must record this study ([`StoreError::StudyMismatch`]
+    ///   otherwise); the committed keys of *all* writers are loaded for [`ResultsWriter::is_committed`], so
+    ///   a shard rerun under another shard count skips whatever any writer committed.
+    /// - [`OpenMode::Fresh`] (only for `main`: [`StoreError::FreshNeedsMainWriter`] otherwise): takes every
+    ///   other writer's lock too (refused while any is live), deletes their manifests, commits an empty
+    ///   `main` manifest, then deletes every old part.
+    /// - In both modes leftovers of this writer's crash are cleaned up (never read) and its committed parts
+    ///   caught between commit and rename are rolled forward; other writers' files are left alone.
+    pub fn open_as(
+        dir: impl AsRef<Path>,
+        spec: ResultsSpec,
+        mode: OpenMode,
+        options: WriterOptions,
+        writer: &str,
+    ) -> Result<(Self, OpenReport)> {
+        validate_writer_id(writer)?;
         let dir = dir.as_ref().to_path_buf();
+        if mode == OpenMode::Fresh && writer != MAIN_WRITER {
+            return Err(StoreError::FreshNeedsMainWriter {
+                dir,
+                id: writer.to_string(),
+            });
+        }
         match classify(&dir)? {
             FolderKind::Foreign(entry) => return Err(StoreError::NotAResultsFolder { dir, entry }),
             FolderKind::Missing => std::fs::create_dir_all(&dir).map_err(io_err("create", &dir))?,
             FolderKind::Empty | FolderKind::Results => {}
         }
-        let (lock, took_over_lock) = FolderLock::acquire(&dir, &spec.tool_version)?;
+        let (lock, took_over_lock) = FolderLock::acquire_writer(&dir, writer, &spec.tool_version)?;
         let kind = classify(&dir)?;
         if let FolderKind::Foreign(entry) = kind {
             return Err(StoreError::NotAResultsFolder { dir, entry });
@@ -153,55 +184,116 @@ impl ResultsWriter {
             took_over_lock,
             ..OpenReport::default()
         };
-        let fresh_manifest = |previous: Option<&Manifest>| {
-            let mut m = Manifest::empty(
+        let empty = || {
+            Manifest::empty(
                 &spec.study_hash,
                 &spec.study_text,
                 &spec.tool_version,
                 spec.norms.clone(),
                 spec.signals,
-            );
-            if let Some(p) = previous {
-                m.generation = p.generation + 1;
-                m.next_part = p.next_part;
-            }
-            m
+            )
         };
-        let existing = read_manifest(&dir);
-        let manifest = match (mode, existing) {
-            (OpenMode::Fresh, Ok(previous)) => {
-                report.created = previous.is_none();
-                report.discarded_jobs = previous.as_ref().map_or(0, |p| p.committed_jobs);
-                let m = fresh_manifest(previous.as_ref());
-                write_manifest(&dir, &m)?;
-                m
-            }
-            (OpenMode::Fresh, Err(StoreError::CorruptManifest { .. })) => {
-                let m = fresh_manifest(None);
-                write_manifest(&dir, &m)?;
-                m
-            }
-            (_, Err(e)) => return Err(e),
-            (OpenMode::Resume, Ok(None)) => {
-                report.created = true;
-                let m = fresh_manifest(None);
-                write_manifest(&dir, &m)?;
-                m
-            }
-            (OpenMode::Resume, Ok(Some(m))) => {
-                check_resumable(&dir, &m, &spec)?;
-                if m.tool_version != spec.tool_version {
-                    report.warnings.push(format!(
-                        "resuming results written by ilc-sweep {} with {}",
-                        m.tool_version, spec.tool_version
-                    ));
+        let manifest = match mode {
+            OpenMode::Fresh => {
+                // Hold every other writer's lock while their results are discarded.
+                let mut others = Vec::new();
+                for id in known_writers(&dir)? {
+                    if id != MAIN_WRITER {
+                        others.push(FolderLock::acquire_writer(&dir, &id, &spec.tool_version)?.0);
+                    }
                 }
+                let previous = match read_live_manifests(&dir) {
+                    Ok(live) => live,
+                    Err(StoreError::CorruptManifest { .. }) => Vec::new(),
+                    Err(e) => return Err(e),
+                };
+                report.created = previous.is_empty();
+                report.discarded_jobs = previous.iter().map(|(_, m)| m.committed_jobs).sum();
+                let main_prev = read_writer_manifest(&dir, MAIN_WRITER).ok().flatten();
+                for id in manifest_writers(&dir)? {
+                    if id != MAIN_WRITER {
+                        remove_writer_manifest(&dir, &id)?;
+                    }
+                }
+                if dir.join(MANIFEST_DIR).is_dir() {
+                    fsync_dir(&dir.join(MANIFEST_DIR))?;
+                }
+                let mut m = empty();
+                if let Some(p) = main_prev {
+                    m.generation = p.generation + 1;
+                    m.next_part = p.next_part;
+                }
+                write_manifest(&dir, MAIN_WRITER, &m)?;
+                // Every old part of every namespace is now unlisted; remove them all under all locks.
+                report
+                    .recovery
+                    .removed
+                    .extend(remove_unlisted_parts(&dir, &m)?);
+                for id in known_writers(&dir)? {
+                    if id != MAIN_WRITER {
+                        let sdir = writer_staging_dir(&dir, &id);
+                        if sdir.exists() {
+                            std::fs::remove_dir_all(&sdir).map_err(io_err("remove", &sdir))?;
+                        }
+                    }
+                }
+                drop(others);
                 m
             }
+            OpenMode::Resume => {
+                let live = read_live_manifests(&dir)?;
+                for (id, m) in &live {
+                    check_resumable(&dir, m, &spec).map_err(|e| match e {
+                        // Name the writer whose results differ when it is not this one.
+                        StoreError::StudyMismatch { .. } if id != writer => {
+                            StoreError::WritersDisagree {
+                                dir: dir.clone(),
+                                writer: id.clone(),
+                                other: writer.to_string(),
+                                what: "study hash",
+                                values: Box::new((m.study_hash.clone(), spec.study_hash.clone())),
+                            }
+                        }
+                        e => e,
+                    })?;
+                }
+                match live.iter().find(|(id, _)| id == writer) {
+                    Some((_, m)) => {
+                        if m.tool_version != spec.tool_version {
+                            report.warnings.push(format!(
+                                "resuming results written by ilc-sweep {} with {}",
+                                m.tool_version, spec.tool_version
+                            ));
+                        }
+                        m.clone()
+                    }
+                    None => {
+                        report.created = live.is_empty();
+                        let mut m = empty();
+                        // Continue after a manifest of this id absorbed by compaction (or left on disk).
+                        let main = live
+                            .iter()
+                            .find(|(id, _)| id == MAIN_WRITER)
+                            .map(|(_, m)| m);
+                        if let Some(a) = main.and_then(|m| m.absorbed.get(writer)) {
+                            m.generation = a.generation + 1;
+                            m.next_part = a.next_part;
+                        }
+                        if let Ok(Some(old)) = read_writer_manifest(&dir, writer) {
+                            m.generation = m.generation.max(old.generation + 1);
+                            m.next_part = m.next_part.max(old.next_part);
+                        }
+                        write_manifest(&dir, writer, &m)?;
+                        m
+                    }
+                }
+            }
         };
-        report.recovery = recover(&dir, &manifest)?;
+        let live = read_live_manifests(&dir)?;
+        let all = union_manifest(&dir, &live)?.unwrap_or_else(|| manifest.clone());
+        report.recovery = recover(&dir, writer, &manifest, &all)?;
         let schemas = TableSchemas::new(spec.norms.clone(), spec.signals);
-        let (committed, duplicates) = load_keys(&dir, &manifest, &schemas)?;
+        let (committed, duplicates) = load_keys(&dir, &all, &schemas)?;
         if duplicates > 0 {
             report.warnings.push(format!(
                 "{duplicates} committed job keys occur more than once in {}",
@@ -218,6 +310,7 @@ impl ResultsWriter {
                 tool_version: spec.tool_version,
             },
             batch_rows: options.batch_rows.max(1),
+            writer: writer.to_string(),
         };
         let writer = Self {
             dir,
@@ -235,6 +328,11 @@ impl ResultsWriter {
         Ok((writer, report))
     }
 
+    /// This writer's id (`main`, `shard-3-of-8`).
+    pub fn writer_id(&self) -> &str {
+        &self.ctx.writer
+    }
+
     /// The results folder.
     pub fn dir(&self) -> &Path {
         &self.dir
@@ -250,12 +348,13 @@ impl ResultsWriter {
         &self.ctx.schemas
     }
 
-    /// The current (last committed) manifest.
+    /// This writer's current (last committed) manifest (its own parts only).
     pub fn manifest(&self) -> &Manifest {
         &self.manifest
     }
 
-    /// Keys of all committed jobs (before this run and by its commits so far).
+    /// Keys of all committed jobs: of every writer when this one was opened, and of this writer's commits
+    /// since.
     pub fn committed_keys(&self) -> &HashSet<JobKey> {
         &self.committed
     }
@@ -353,7 +452,9 @@ impl ResultsWriter {
         for s in &staged {
             next.parts_mut(s.table).push(s.entry.clone());
         }
-        if let Err(e) = sync_staging(&self.dir).and_then(|()| write_manifest(&self.dir, &next)) {
+        if let Err(e) = sync_staging(&self.dir, &self.ctx.writer)
+            .and_then(|()| write_manifest(&self.dir, &self.ctx.writer, &next))
+        {
             discard(&staged);
             return Err(e);
         }
@@ -412,6 +513,10 @@ impl ResultsWriter {
                     self.options.target_part_rows,
                 )?;
             }
+        }
+        if self.ctx.writer != MAIN_WRITER {
+            // Only removed when empty; the next open recreates it.
+            let _ = std::fs::remove_dir(writer_staging_dir(&self.dir, &self.ctx.writer));
         }
         Ok(self.manifest.clone())
     }

@@ -213,7 +213,9 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         manifest.committed_jobs,
         out.display()
     );
-    if stats.stopped && stop.load(Ordering::SeqCst) {
+    // A signal that arrives after the last job was taken stops nothing: the run is complete.
+    let complete = already + stats.jobs >= planned;
+    if stats.stopped && stop.load(Ordering::SeqCst) && !complete {
         eprintln!("ilc-sweep run: interrupted; finished jobs are committed. Run the same command again to resume.");
         return Ok(Exit::Interrupted);
     }

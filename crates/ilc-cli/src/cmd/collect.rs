@@ -1,0 +1,186 @@
+//! `ilc-sweep collect DIR [--compact]`: checks a results folder filled by a Slurm job array against the
+//! plan (every planned job committed exactly once), prints the `sbatch --array=...` commands that rerun
+//! the missing shards, and marks a complete folder with `DIR/_SUCCESS`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use ilc_slurm::{render, Coverage, SbatchOptions, SbatchPlan};
+use ilc_store::{parse_shard_writer_id, ResultsReader, StoreError, WriterOptions};
+use ilc_study::Study;
+
+use crate::exit::{Exit, UsageError};
+
+/// The marker written into a complete results folder.
+pub const SUCCESS_FILE: &str = "_SUCCESS";
+
+/// Arguments of `collect`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A results folder set up by `ilc-sweep slurm` (it has `_slurm/options.json`).
+    #[arg(value_name = "DIR")]
+    dir: PathBuf,
+    /// When complete, also merge all part files into few large sorted ones.
+    #[arg(long)]
+    compact: bool,
+}
+
+/// Shard label of a writer, for coverage reports: the shard index of `shard-I-of-N`, `u32::MAX` for others.
+fn writer_shard(id: &str) -> u32 {
+    parse_shard_writer_id(id)
+        .and_then(|(i, _)| u32::try_from(i).ok())
+        .unwrap_or(u32::MAX)
+}
+
+/// What `collect` and `status` need: the rendered plan, the study, and what is committed.
+pub(crate) struct Collected {
+    pub plan: SbatchPlan,
+    pub coverage: Coverage<u128>,
+    /// Committed jobs per writer id.
+    pub by_writer: BTreeMap<String, usize>,
+}
+
+/// The study the folder's plan names: the study file if it still hashes to what the folder holds,
+/// else the canonical study text recorded in the folder's manifest.
+fn load_study(opts: &SbatchOptions, reader: Option<&ResultsReader>) -> anyhow::Result<Study> {
+    let base = opts.study.parent().unwrap_or(Path::new("."));
+    let text = std::fs::read_to_string(&opts.study).ok();
+    if let Some(r) = reader {
+        let m = r.manifest();
+        let same = text
+            .as_ref()
+            .is_some_and(|t| blake3::hash(t.as_bytes()).to_hex()[..32] == m.study_hash);
+        if !same {
+            eprintln!(
+                "note: {} is missing or changed since the run; using the study text recorded in the results",
+                opts.study.display()
+            );
+            return Ok(Study::from_toml(&m.study_text, &opts.study, base)?);
+        }
+    }
+    match text {
+        Some(t) => Ok(Study::from_toml(&t, &opts.study, base)?),
+        None => Ok(Study::from_file(&opts.study)?),
+    }
+}
+
+/// Rebuild the plan of `dir` and compute its coverage.
+pub(crate) fn collect_state(dir: &Path) -> anyhow::Result<Collected> {
+    let opts = SbatchOptions::load(dir)?.ok_or_else(|| {
+        UsageError(format!(
+            "{} has no {}/_slurm/options.json: it was not set up by `ilc-sweep slurm` (use `ilc-sweep summary` for other results folders)",
+            dir.display(),
+            dir.display()
+        ))
+    })?;
+    let plan = render(&opts)?;
+    let reader = match ResultsReader::open(dir) {
+        Ok(r) => Some(r),
+        Err(StoreError::NoResults { .. }) => None,
+        Err(e) => return Err(e).with_context(|| format!("reading {}", dir.display())),
+    };
+    let study = load_study(&opts, reader.as_ref())?;
+    let shards = opts.shards;
+    let planned = study
+        .jobs()
+        .map(|j| ((j.key.0 % u128::from(shards)) as u32, j.key.0));
+    let mut committed = Vec::new();
+    let mut by_writer = BTreeMap::new();
+    if let Some(r) = &reader {
+        for (id, keys) in r.committed_keys_by_writer()? {
+            by_writer.insert(id.clone(), keys.len());
+            let s = writer_shard(&id);
+            committed.extend(keys.into_iter().map(|k| (s, k)));
+        }
+    }
+    let coverage = Coverage::compute(shards, planned, committed)?;
+    Ok(Collected {
+        plan,
+        coverage,
+        by_writer,
+    })
+}
+
+/// Checks coverage, prints resubmissions or marks the folder complete.
+pub fn run(args: Args) -> anyhow::Result<Exit> {
+    let dir = args
+        .dir
+        .canonicalize()
+        .with_context(|| format!("resolving {}", args.dir.display()))?;
+    let c = collect_state(&dir)?;
+    let (planned, done) = c.coverage.totals();
+    let success = dir.join(SUCCESS_FILE);
+    println!(
+        "{}: {done} of {planned} planned jobs committed, {} shards",
+        dir.display(),
+        c.plan.options.shards
+    );
+    if !c.coverage.is_complete() {
+        let _ = std::fs::remove_file(&success);
+        let incomplete = c.coverage.incomplete_shards();
+        if !incomplete.is_empty() {
+            let show: Vec<String> = c
+                .coverage
+                .shards
+                .iter()
+                .filter(|p| incomplete.contains(&p.shard))
+                .take(20)
+                .map(|p| format!("{} ({}/{})", p.shard, p.done, p.planned))
+                .collect();
+            println!(
+                "incomplete shards ({} of {}): {}{}",
+                incomplete.len(),
+                c.plan.options.shards,
+                show.join(", "),
+                if incomplete.len() > 20 { ", ..." } else { "" }
+            );
+            println!("rerun them (they resume from the jobs already committed):");
+            for cmd in c.plan.resubmit_commands(&incomplete)? {
+                println!("{cmd}");
+            }
+        }
+        if !c.coverage.duplicates.is_empty() {
+            println!(
+                "{} jobs are committed more than once (two runs of different shard counts overlapped); \
+                 readers see them twice. Run `ilc-sweep run STUDY --fresh --out {}` to redo the study cleanly",
+                c.coverage.duplicates.len(),
+                dir.display()
+            );
+        }
+        if !c.coverage.unexpected.is_empty() {
+            println!(
+                "{} committed jobs are not in the study's plan (the folder mixes another study's results)",
+                c.coverage.unexpected.len()
+            );
+        }
+        return Ok(Exit::Incomplete);
+    }
+    // Complete: no writer may still be running; clean every writer's leftovers.
+    let version = env!("CARGO_PKG_VERSION");
+    let rec = ilc_store::recover_all(&dir, version)
+        .with_context(|| format!("tidying {}", dir.display()))?;
+    if !rec.removed.is_empty() {
+        println!("removed {} crash leftovers", rec.removed.len());
+    }
+    if args.compact {
+        let r = ilc_store::compact(&dir, version, &WriterOptions::default())
+            .with_context(|| format!("compacting {}", dir.display()))?;
+        println!(
+            "compacted: jobs {} -> {} files, curves {} -> {}, signals {} -> {}",
+            r.files_before[0],
+            r.files_after[0],
+            r.files_before[1],
+            r.files_after[1],
+            r.files_before[2],
+            r.files_after[2]
+        );
+    }
+    std::fs::write(&success, format!("{done} jobs\n"))
+        .with_context(|| format!("writing {}", success.display()))?;
+    println!(
+        "complete: every planned job committed exactly once; wrote {}",
+        success.display()
+    );
+    Ok(Exit::Ok)
+}

@@ -1,0 +1,105 @@
+//! `ilc-sweep slurm STUDY --shards N [--out DIR] ...`: writes the sbatch scripts that run a study as a
+//! Slurm job array (one task per shard, all writing into one results folder) and prints how to submit.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use ilc_slurm::{query_max_array_size, render, MaxArraySizeSource, SbatchOptions, TimeLimit};
+use ilc_study::Study;
+
+use crate::exit::{Exit, UsageError};
+
+/// Arguments of `slurm`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The study file (TOML); must be on a filesystem every node sees.
+    #[arg(value_name = "STUDY")]
+    study: PathBuf,
+    /// Number of shards (array tasks); each task runs `ilc-sweep run STUDY --shard I/N`.
+    #[arg(long, value_name = "N")]
+    shards: u32,
+    /// Results folder shared by all tasks (default: the study's `output.dir`); the scripts go to DIR/_slurm/.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// At most K tasks at once (`--array=...%K`; chained across split arrays).
+    #[arg(long, value_name = "K")]
+    throttle: Option<u32>,
+    /// CPUs per task; each task runs that many worker threads.
+    #[arg(long, value_name = "C", default_value_t = 1)]
+    cpus_per_task: u32,
+    /// Time limit per task, in any sbatch format (`30` minutes, `4:00:00`, `1-12:00:00`); the task gets
+    /// USR1 120 s before it, commits and exits.
+    #[arg(long, value_name = "T")]
+    time: Option<String>,
+    /// Partition to submit to (default: the cluster's default).
+    #[arg(long, value_name = "P")]
+    partition: Option<String>,
+    /// The cluster's MaxArraySize (default: read from `scontrol show config`, else Slurm's 1001).
+    #[arg(long, value_name = "M")]
+    max_array_size: Option<u32>,
+}
+
+/// Canonical absolute form of a folder that may not exist yet (it is created).
+fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    dir.canonicalize()
+        .with_context(|| format!("resolving {}", dir.display()))
+}
+
+/// Writes the scripts.
+pub fn run(args: Args) -> anyhow::Result<Exit> {
+    if args.shards == 0 {
+        return Err(UsageError("--shards must be at least 1".into()).into());
+    }
+    if args.cpus_per_task == 0 {
+        return Err(UsageError("--cpus-per-task must be at least 1".into()).into());
+    }
+    if args.throttle == Some(0) {
+        return Err(UsageError("--throttle must be at least 1".into()).into());
+    }
+    // Validate the study before writing anything.
+    let study = Study::from_file(&args.study)?;
+    let study_path = args
+        .study
+        .canonicalize()
+        .with_context(|| format!("resolving {}", args.study.display()))?;
+    let out = absolute_dir(args.out.as_deref().unwrap_or(&study.output.dir))?;
+    let binary = std::env::current_exe()
+        .and_then(|p| p.canonicalize())
+        .context("finding the path of this ilc-sweep binary")?;
+    let mut opts = SbatchOptions::new(study_path, &out, binary, args.shards);
+    opts.throttle = args.throttle;
+    opts.cpus_per_task = args.cpus_per_task;
+    opts.time = args.time.as_deref().map(TimeLimit::parse).transpose()?;
+    opts.partition = args.partition;
+    opts.max_array_size = match args.max_array_size {
+        Some(m) => Some((m, MaxArraySizeSource::User)),
+        None => match query_max_array_size() {
+            Ok(found) => found.map(|m| (m, MaxArraySizeSource::Cluster)),
+            Err(e) => {
+                eprintln!("warning: could not read MaxArraySize ({e}); assuming Slurm's default");
+                None
+            }
+        },
+    };
+    let plan = render(&opts)?;
+    let written = plan.write()?;
+    let jobs = study.job_count()?;
+    println!(
+        "study {}: {jobs} jobs in {} shards, {} array(s) (MaxArraySize {}), results -> {}",
+        study.name,
+        args.shards,
+        plan.scripts.len(),
+        plan.arrays.max_array_size(),
+        out.display()
+    );
+    for p in &written {
+        println!("wrote {}", p.display());
+    }
+    println!("submit with:\n  bash {}", plan.submit_path.display());
+    println!(
+        "then: ilc-sweep status {0}   (while it runs)\n      ilc-sweep collect {0}  (when it is done)",
+        out.display()
+    );
+    Ok(Exit::Ok)
+}
