@@ -589,11 +589,11 @@ fn union_of_shards_equals_the_unsharded_run() {
 
     // Shards into separate folders: disjoint, and together the whole run.
     let mut union = Tables::default();
-    for i in 0..3 {
+    for (i, &size) in shard_sizes.iter().enumerate() {
         let out = tmp.path().join(format!("s{i}"));
         run_ok(&small(), &out, &["--shard", &format!("{i}/3")]);
         let t = read_tables(&out);
-        assert_eq!(t.jobs.len(), shard_sizes[i]);
+        assert_eq!(t.jobs.len(), size);
         assert!(
             t.jobs.keys().all(|k| k % 3 == i as u128),
             "shard {i}/3 keys"
@@ -662,12 +662,49 @@ fn interrupt_then_resume(reference: &Tables, out: &Path, sig: &str) {
     assert_only_committed_files(out);
 }
 
+/// SIGINT while the engine runs its last chunk (12,288 of 15,200 jobs committed): that chunk is
+/// finished, so the run is complete and exits 0, not 3 ("interrupted, rerun to resume").
+fn interrupt_during_last_chunk(reference: &Tables, out: &Path) {
+    let mut child = spawn(&big(), out, &["--commit-every", "0.2", "--threads", "2"]);
+    let start = Instant::now();
+    loop {
+        let done = read_manifest(out)
+            .ok()
+            .flatten()
+            .map_or(0, |m| m.committed_jobs);
+        if done >= 3 * 4096 {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "finished before the last chunk was seen"
+        );
+        assert!(start.elapsed() < Duration::from_secs(120), "too slow");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let signalled = std::process::Command::new("kill")
+        .args(["-s", "INT", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    eprintln!(
+        "SIGINT in the last chunk (delivered: {signalled}): exit {:?}",
+        o.status.code()
+    );
+    assert_eq!(o.status.code(), Some(0), "{stderr}");
+    assert!(!stderr.contains("interrupted"), "{stderr}");
+    assert_tables_eq(&read_tables(out), reference, "SIGINT in the last chunk");
+}
+
 #[test]
 fn sigint_and_sigterm_commit_finished_jobs_exit_3_and_resume() {
     let tmp = tempfile::tempdir().unwrap();
     let reference = big_reference(tmp.path());
     interrupt_then_resume(&reference, &tmp.path().join("int"), "INT");
     interrupt_then_resume(&reference, &tmp.path().join("term"), "TERM");
+    interrupt_during_last_chunk(&reference, &tmp.path().join("last"));
 }
 
 /// A small deterministic generator for the kill delays, seeded from the clock (the seed is
