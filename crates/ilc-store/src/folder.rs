@@ -55,6 +55,9 @@ pub(crate) fn classify(dir: &Path) -> Result<FolderKind> {
             n if is_lock_leftover(n) => !is_dir,
             MANIFEST_DIR => is_dir && only_tmp_files(&entry.path())?,
             STAGING_DIR => is_dir,
+            // The Slurm scripts (`ilc-sweep slurm` writes them before any task runs) and collect's marker.
+            "_slurm" => is_dir,
+            "_SUCCESS" => !is_dir,
             "jobs" | "curves" | "signals" => is_dir && only_tmp_files(&entry.path())?,
             _ => false,
         };
