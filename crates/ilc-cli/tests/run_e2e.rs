@@ -157,6 +157,28 @@ fn wait_for_commit(child: &mut Child, out: &Path, after: u64) -> Duration {
     }
 }
 
+/// Waits (up to 10 s) until signal number `signo`, sent to `child` with `kill`, is no longer
+/// pending for the process (Linux: the `ShdPnd` mask of `/proc/PID/status`).
+fn wait_until_delivered(child: &Child, signo: u32) {
+    let path = format!("/proc/{}/status", child.id());
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(10) {
+        let Ok(status) = std::fs::read_to_string(&path) else {
+            return;
+        };
+        let pending = status
+            .lines()
+            .find_map(|l| l.strip_prefix("ShdPnd:"))
+            .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
+            .unwrap_or(0);
+        if pending & (1 << (signo - 1)) == 0 {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    panic!("signal {signo} still pending after 10 s");
+}
+
 /// The committed contents of a results folder, keyed for comparison. `wall_us` is zeroed.
 #[derive(Debug, Default)]
 struct Tables {
@@ -619,6 +641,19 @@ fn big_reference(tmp: &Path) -> Tables {
 fn interrupt_then_resume(reference: &Tables, out: &Path, sig: &str) {
     let mut child = spawn(&big(), out, &["--commit-every", "0.2", "--threads", "2"]);
     let waited = wait_for_commit(&mut child, out, 0);
+    // A second run into the folder is refused while this one holds the lock (exit 74).
+    let second = run(&big(), out, &[]);
+    assert_eq!(second.code, 74, "{}", second.stderr);
+    assert!(
+        second.stderr.contains("locked by a running ilc-sweep"),
+        "{}",
+        second.stderr
+    );
+    assert!(
+        second.stderr.contains(&format!("pid {}", child.id())),
+        "{}",
+        second.stderr
+    );
     signal(&child, sig);
     let stopped_at = Instant::now();
     let o = child.wait_with_output().unwrap();
@@ -760,9 +795,33 @@ fn sigkill_at_random_times_loses_nothing_and_doubles_nothing() {
             eprintln!("round {round}: finished before the kill at {delay:?}");
             break;
         }
-        child.kill().unwrap(); // SIGKILL
-        let status = child.wait().unwrap();
-        assert_eq!(status.code(), None, "killed by a signal");
+        let how = if round == 2 {
+            // Ctrl-C twice: the second one exits at once (130), like a crash for the folder.
+            // Two SIGINTs pending at once merge into one, so the second is sent only once the
+            // first has been delivered.
+            signal(&child, "INT");
+            wait_until_delivered(&child, 2);
+            signal(&child, "INT");
+            let o = child.wait_with_output().unwrap();
+            let stderr = String::from_utf8_lossy(&o.stderr);
+            // Only if the run ended on its own between the two signals may it exit 0 or 3.
+            let ended_first = stderr.contains("jobs committed in");
+            assert!(
+                o.status.code() == Some(130) || ended_first,
+                "exit {:?} after a second SIGINT:\n{stderr}",
+                o.status.code()
+            );
+            if o.status.code() == Some(130) {
+                "SIGINT x2 (exit 130)"
+            } else {
+                "SIGINT x2 (the run ended before the second)"
+            }
+        } else {
+            child.kill().unwrap(); // SIGKILL
+            let status = child.wait().unwrap();
+            assert_eq!(status.code(), None, "killed by a signal");
+            "SIGKILL"
+        };
         let left = leftovers(&out);
         with_leftovers += usize::from(!left.is_empty());
         if read_manifest(&out).unwrap().is_some() {
@@ -772,11 +831,11 @@ fn sigkill_at_random_times_loses_nothing_and_doubles_nothing() {
             assert_tables_subset(&t, &reference, &format!("after kill {round}"));
         }
         eprintln!(
-            "round {round}: SIGKILL after {delay:?}: {committed} jobs committed, {} leftover files",
+            "round {round}: {how} after {delay:?}: {committed} jobs committed, {} leftover files",
             left.len()
         );
     }
-    eprintln!("{with_leftovers} kills left uncommitted files behind");
+    eprintln!("{with_leftovers} rounds left uncommitted files behind");
     let err = run_ok(&big(), &out, &["--threads", "2"]);
     assert!(
         err.contains(&format!("{BIG_JOBS} jobs, {committed} already committed")),
