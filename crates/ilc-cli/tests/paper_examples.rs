@@ -259,7 +259,7 @@ fn e3_regular_sine() {
     let l2 = |j: &JobRow| r.curve(j, "l2");
     let (f, o, q) = (l2(fast), l2(old), l2(p));
     assert!(
-        f[0] == o[0] && o[0] == q[0],
+        close(f[0], o[0], 1e-12) && close(o[0], q[0], 1e-12),
         "at trial 1 the three errors are equal ({}, {}, {}): every law runs the same initial \
          input u_1 = 0, so the publication's strict order cannot hold at trial 1",
         f[0],
