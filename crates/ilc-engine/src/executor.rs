@@ -31,6 +31,10 @@ pub struct EngineOptions {
     pub chunk_jobs: usize,
     /// Memory cap of the operator cache in bytes.
     pub operator_cache_bytes: usize,
+    /// A chunk also ends once its estimated work (multiply-adds of dense trials, see
+    /// [`job_work`]) reaches this, so results (and commits, and a stop request) arrive every
+    /// second or so even when jobs are long.
+    pub chunk_work: f64,
 }
 
 impl Default for EngineOptions {
@@ -40,6 +44,7 @@ impl Default for EngineOptions {
             batch_jobs: 64,
             chunk_jobs: 4096,
             operator_cache_bytes: 512 << 20,
+            chunk_work: 1e9,
         }
     }
 }
@@ -177,14 +182,17 @@ impl<'s> Executor<'s> {
                     if stop.load(Ordering::SeqCst) {
                         return (skipped, true);
                     }
-                    let mut chunk = Vec::with_capacity(self.options.chunk_jobs);
+                    let mut chunk = Vec::with_capacity(self.options.chunk_jobs.min(4096));
+                    let mut work = 0.0;
                     for job in jobs.by_ref() {
                         if done(&job) {
                             skipped += 1;
                             continue;
                         }
+                        work += job_work(&job);
                         chunk.push(job);
-                        if chunk.len() == self.options.chunk_jobs {
+                        if chunk.len() == self.options.chunk_jobs || work >= self.options.chunk_work
+                        {
                             break;
                         }
                     }
@@ -441,6 +449,15 @@ fn failed(job: Job, termination: Termination, message: String) -> JobResult {
         error: Some(message),
         wall_us: 0,
     }
+}
+
+/// Upper estimate of a job's work in multiply-adds: every trial a dense lifted product,
+/// (N m) x (N r + N m). Used only to size chunks; it changes no result.
+pub fn job_work(job: &Job) -> f64 {
+    let ss = job.plant.model.state_space();
+    let n = job.sampling.n_samples as f64;
+    let (m, r) = (ss.outputs() as f64, ss.inputs() as f64);
+    job.run.max_trials as f64 * (n * m) * (n * r + n * m)
 }
 
 /// Whether a study records anything beyond the summary row.

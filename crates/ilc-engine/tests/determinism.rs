@@ -118,6 +118,7 @@ fn identical_for_any_threads_batch_width_chunk_and_shards() {
             batch_jobs: 5,
             chunk_jobs: 17,
             operator_cache_bytes: 0,
+            ..EngineOptions::default()
         },
     ];
     for opts in variants {
