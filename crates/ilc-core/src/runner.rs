@@ -865,6 +865,8 @@ impl<'j, 'a> Batch<'j, 'a> {
                         out.diverged_at = Some(trial);
                     }
                     out.termination = t;
+                    // Trials after this one never run: drop their (preallocated) signal buffers.
+                    out.signals.retain(|sig| sig.trial <= trial);
                     self.remove_column(c);
                 }
             }

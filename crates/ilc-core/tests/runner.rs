@@ -169,6 +169,19 @@ fn termination_reasons() {
     let t = out.trials_to_tol.unwrap();
     assert_eq!(out.termination, Termination::ToleranceReached { trial: t });
     assert_eq!(out.trials_run, t);
+    // Signals requested for trials after the stop are not returned (they never ran).
+    let out_sig = run(
+        &law,
+        RunSettings {
+            max_trials: 200,
+            tolerance: 1e-6,
+            tolerance_norm: Norm::Lp(2.0),
+            record_signals_trials: vec![1, t, t + 1, 150],
+            ..RunSettings::default()
+        },
+    );
+    let recorded: Vec<usize> = out_sig.signals.iter().map(|s| s.trial).collect();
+    assert_eq!(recorded, vec![1, t], "only trials that ran keep signals");
     assert!(out.converged && !out.diverged);
     let l2 = out.norms.iter().position(|n| *n == Norm::Lp(2.0)).unwrap();
     assert!(out.curves[l2][t - 1] <= 1e-6 && out.curves[l2][t - 2] > 1e-6);
