@@ -412,6 +412,27 @@ fn resolve_plants(
     out
 }
 
+/// Every model key of a plant entry with whether it is present, in canonical order, minus the keys
+/// `own` that its kind takes (what is left must be absent).
+fn keys_not_of(p: &RawPlant, own: &[&str]) -> Vec<(&'static str, bool)> {
+    [
+        ("A", p.a.is_some()),
+        ("B", p.b.is_some()),
+        ("C", p.c.is_some()),
+        ("D", p.d.is_some()),
+        ("Ad", p.ad.is_some()),
+        ("Bd", p.bd.is_some()),
+        ("num", p.num.is_some()),
+        ("den", p.den.is_some()),
+        ("kappa", p.kappa.is_some()),
+        ("w0", p.w0.is_some()),
+        ("delta", p.delta.is_some()),
+    ]
+    .into_iter()
+    .filter(|(k, _)| !own.contains(k))
+    .collect()
+}
+
 fn resolve_plant(
     v: &mut V<'_>,
     p: RawPlant,
@@ -431,15 +452,7 @@ fn resolve_plant(
         PlantKindName::Continuous => {
             v.foreign(
                 pp,
-                &[
-                    ("Ad", p.ad.is_some()),
-                    ("Bd", p.bd.is_some()),
-                    ("num", p.num.is_some()),
-                    ("den", p.den.is_some()),
-                    ("kappa", p.kappa.is_some()),
-                    ("w0", p.w0.is_some()),
-                    ("delta", p.delta.is_some()),
-                ],
+                &keys_not_of(&p, &["A", "B", "C", "D"]),
                 "a continuous plant",
                 ct,
             );
@@ -449,15 +462,7 @@ fn resolve_plant(
         PlantKindName::Discrete => {
             v.foreign(
                 pp,
-                &[
-                    ("A", p.a.is_some()),
-                    ("B", p.b.is_some()),
-                    ("num", p.num.is_some()),
-                    ("den", p.den.is_some()),
-                    ("kappa", p.kappa.is_some()),
-                    ("w0", p.w0.is_some()),
-                    ("delta", p.delta.is_some()),
-                ],
+                &keys_not_of(&p, &["C", "D", "Ad", "Bd"]),
                 "a discrete plant",
                 "Ad, Bd, C, D, dt",
             );
@@ -497,17 +502,7 @@ fn resolve_plant(
         PlantKindName::TransferFunction => {
             v.foreign(
                 pp,
-                &[
-                    ("A", p.a.is_some()),
-                    ("B", p.b.is_some()),
-                    ("C", p.c.is_some()),
-                    ("D", p.d.is_some()),
-                    ("Ad", p.ad.is_some()),
-                    ("Bd", p.bd.is_some()),
-                    ("kappa", p.kappa.is_some()),
-                    ("w0", p.w0.is_some()),
-                    ("delta", p.delta.is_some()),
-                ],
+                &keys_not_of(&p, &["num", "den"]),
                 "a transfer-function plant",
                 "num, den (descending powers of s)",
             );
@@ -563,16 +558,7 @@ fn resolve_plant(
         PlantKindName::SecondOrder => {
             v.foreign(
                 pp,
-                &[
-                    ("A", p.a.is_some()),
-                    ("B", p.b.is_some()),
-                    ("C", p.c.is_some()),
-                    ("D", p.d.is_some()),
-                    ("Ad", p.ad.is_some()),
-                    ("Bd", p.bd.is_some()),
-                    ("num", p.num.is_some()),
-                    ("den", p.den.is_some()),
-                ],
+                &keys_not_of(&p, &["kappa", "w0", "delta"]),
                 "a second-order plant",
                 "kappa, w0, delta (each a number or a grid)",
             );
