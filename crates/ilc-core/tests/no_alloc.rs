@@ -1,24 +1,38 @@
 //! No allocation per trial: a counting global allocator shows that a run of 300 trials
 //! allocates exactly as often as a run of 20 (deterministic, perturbed and batched runs).
+//!
+//! Allocations are counted per thread: the test harness's own thread allocates when it
+//! starts waiting for the test's result, and under load that can fall inside a counted
+//! window (seen in CI: 51 vs 55 with a process-wide counter). The runner is sequential, so
+//! the calling thread's count is the whole of its allocations.
 
 use faer::{Mat, Par};
 use ilc_core::*;
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    // Const-initialised, no destructor: touching it never allocates.
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn bump() {
+    // `try_with`: allocations during thread teardown are not counted (and must not panic).
+    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        bump();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        bump();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -27,13 +41,16 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn count<F: FnOnce() -> R, R>(f: F) -> (usize, R) {
-    let before = ALLOCS.load(Ordering::Relaxed);
+    let before = ALLOCS.with(Cell::get);
     let r = f();
-    (ALLOCS.load(Ordering::Relaxed) - before, r)
+    (ALLOCS.with(Cell::get) - before, r)
 }
 
 #[test]
 fn trial_loop_does_not_allocate() {
+    // The counter sees this thread's allocations (so equal counts below mean something).
+    let (probe, v) = count(|| std::hint::black_box(vec![1u8; 64]));
+    assert_eq!((probe, v.len()), (1, 64));
     let plant = ContinuousPlant::from_rows(
         &[vec![-2.0, 3.0], vec![0.0, 1.0]],
         &[vec![1.0], vec![0.0]],
