@@ -5,13 +5,16 @@
 #   bash tests/slurm/e2e.sh [STUDY]     (as root; starts and stops its own cluster)
 #
 # Environment: ILC_E2E_STUDY    study file (default tests/slurm/e2e-study.toml, else studies/quickstart.toml)
+#              ILC_E2E_SIGNAL_STUDY  study of stage 4 (default tests/slurm/e2e-signal.toml: long enough that a
+#                               task is still running when USR1 arrives); `none` skips stage 4, whose
+#                               checks are specific to the real binary (the stand-in in fake/ needs it)
 #              ILC_E2E_SHARDS   shard count of the main run (default 4: more tasks than the node's 2 CPUs)
 #              ILC_E2E_PROFILE  release (default) or debug build of ilc-sweep
 #              ILC_PYTHON       Python with pyarrow (default .venv/bin/python, which scripts/test-all.sh makes)
 #              ILC_E2E_VOLATILE comma-separated columns allowed to differ between runs (default wall_us)
 #              ILC_E2E_BIN      use this binary instead of building one; the harness checks itself with the
 #                               stand-in in tests/slurm/fake (needs ILC_WRITE_SBATCH, the write_sbatch example):
-#                               ILC_E2E_BIN=tests/slurm/fake/ilc-sweep bash tests/slurm/e2e.sh tests/slurm/fake/study.toml
+#                               ILC_E2E_BIN=tests/slurm/fake/ilc-sweep ILC_E2E_SIGNAL_STUDY=none bash tests/slurm/e2e.sh tests/slurm/fake/study.toml
 #              ILC_E2E_KEEP     keep the work folder after a failure
 # Exit codes: 0 all checks passed; 1 a check failed; 77 nothing was run because ilc-sweep does not have the
 # subcommands yet (or no study file exists). Not root: a loud SKIPPED line and exit 0.
@@ -32,8 +35,11 @@
 #
 # Stages: 1. single-machine run; 2. the array (N shards, submit.sh), status while it runs, collect, compare;
 # 3. half an array, collect lists the other half, finish under a different shard count, collect, compare;
-# 4. USR1 to the running tasks (as --signal=B:USR1 does before a time limit), collect, resubmit what it
-# prints, collect, compare.
+# 4. a single-machine run of the longer signal study, then that study as a 2-task array; USR1 to task 0 once it
+# has committed a part (as --signal=B:USR1 does before a time limit): task 0 must exit 3 (FAILED 3:0, i.e.
+# committed and exited, not killed) with some but not all of its jobs committed, task 1 COMPLETED 0:0; collect
+# exits 5 and prints exactly `sbatch --array=0 SCRIPT`; the rerun skips the committed jobs (its log's counts);
+# collect, compare.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 root=$PWD
@@ -57,6 +63,11 @@ if [ -z "$study" ] || [ ! -f "$study" ]; then
   exit 77
 fi
 study=$(readlink -f "$study")
+sig_study=${ILC_E2E_SIGNAL_STUDY:-tests/slurm/e2e-signal.toml}
+if [ "$sig_study" != none ]; then
+  [ -f "$sig_study" ] || { echo "e2e.sh: no signal study $sig_study (ILC_E2E_SIGNAL_STUDY=none skips stage 4)" >&2; exit 77; }
+  sig_study=$(readlink -f "$sig_study")
+fi
 shards=${ILC_E2E_SHARDS:-4}
 profile=${ILC_E2E_PROFILE:-release}
 case $profile in
@@ -205,8 +216,8 @@ for p in problems:
 sys.exit(1 if problems else 0)
 PY
 }
-check_compare() { # description, DIR
-  if compare "$work/single" "$2" >"$work/compare.out" 2>&1; then
+check_compare() { # description, DIR [REFERENCE (default: the single-machine run of stage 1)]
+  if compare "${3:-$work/single}" "$2" >"$work/compare.out" 2>&1; then
     ok "$1: $(cat "$work/compare.out")"
   else
     bad "$1: $(cat "$work/compare.out")"
@@ -259,33 +270,84 @@ all_completed "${jobs[@]}" && ok "3-shard tasks over a 4-shard start COMPLETED 0
 collect_ok "$part"
 check_compare "4-shard start finished by 3 shards == single machine" "$part"
 
-echo "== 4. USR1 to running tasks, then resubmit what collect prints"
+stage4() {
+echo "== 4. USR1 to one running task of $sig_study, then resubmit what collect prints"
+# A longer study than the main one, so the task is still running when the signal arrives: the signalled
+# task must commit what it finished and exit 3 (ilc-sweep run's "interrupted", not killed by the signal),
+# collect must list exactly that shard, and the rerun must resume from the committed jobs.
+t=$SECONDS
+"$bin" run "$sig_study" --out "$work/single-signal" --threads 2 --progress none
+echo "single-machine run of $sig_study: $((SECONDS - t)) s"
 sig="$work/signalled"
-"$bin" slurm "$study" --shards 2 --out "$sig" --cpus-per-task 1 --time 30
+"$bin" slurm "$sig_study" --shards 2 --out "$sig" --cpus-per-task 1 --time 30
+script=$(ls "$sig"/_slurm/*.sbatch)
+t=$SECONDS
 mapfile -t jobs < <(submit_all "$sig")
 deadline=$((SECONDS + 60))
-# Signal once the first job is committed (a part file in jobs/), so the rerun has something to resume from.
-until compgen -G "$sig/jobs/*.parquet" >/dev/null || ((SECONDS > deadline)); do sleep 0.1; done
-scancel --batch --signal=USR1 "${jobs[0]}" 2>/dev/null || true
+# Signal shard 0 once it has committed a part file, so the rerun has something to resume from.
+until compgen -G "$sig/jobs/part-shard-0-of-2-*.parquet" >/dev/null || ((SECONDS > deadline)); do sleep 0.1; done
+if compgen -G "$sig/jobs/part-shard-0-of-2-*.parquet" >/dev/null; then
+  echo "  shard 0 committed a part after $((SECONDS - t)) s; USR1 to ${jobs[0]}_0"
+  scancel --batch --signal=USR1 "${jobs[0]}_0" || bad "scancel --batch --signal=USR1 ${jobs[0]}_0 failed"
+else
+  bad "shard 0 committed no part file within 60 s"
+fi
 wait_jobs "${jobs[@]}"
-echo "  after USR1: $(echo $(task_states "${jobs[0]}"))"
+states=$(task_states "${jobs[0]}" || true)
+# (lower case: slurm_localhost.rs fails the suite on any "FAILED" in the output)
+echo "  after USR1 ($((SECONDS - t)) s), task state exit: $(echo $states | tr 'A-Z' 'a-z')"
+log0=$(ls "$sig"/_slurm/logs/"${jobs[0]}"_0.out 2>/dev/null || true)
+# ilc-sweep run exits 3 on USR1 after committing (exit.rs); Slurm records a non-zero exit as FAILED 3:0, while
+# a task killed by the signal itself would be FAILED 0:10.
+if grep -qx '0 FAILED 3:0' <<<"$states"; then ok "signalled task 0 exited 3 (Slurm: failed 3:0, i.e. committed and exited, not killed)"; else bad "signalled task 0: expected '0 FAILED 3:0', got: $(echo $states)"; fi
+if [ -n "$log0" ] && grep -q 'interrupted; finished jobs are committed' "$log0"; then ok "task 0's log says it was interrupted and committed"; else bad "task 0's log does not say 'interrupted; finished jobs are committed': $(tail -n 5 "$log0" 2>/dev/null)"; fi
+if grep -qx '1 COMPLETED 0:0' <<<"$states"; then ok "unsignalled task 1 COMPLETED 0:0"; else bad "task 1: expected '1 COMPLETED 0:0', got: $(echo $states)"; fi
+shard_counts() { # DIR SHARD: "PLANNED DONE STATE" from ilc-sweep status
+  "$bin" status "$1" 2>/dev/null | awk -v s="$2" '$1 == s && NF >= 4 { print $2, $3, $4; exit }'
+}
+planned0= done0= state0=
+read -r planned0 done0 state0 < <(shard_counts "$sig" 0) || true
+echo "  status of shard 0 after USR1: ${done0:-?}/${planned0:-?} committed, ${state0:-?}"
+if [ -n "${done0:-}" ] && [ "$state0" = partial ] && ((done0 > 0 && done0 < planned0)); then
+  ok "shard 0 stopped early with $done0 of $planned0 jobs committed"
+else
+  bad "shard 0 after USR1: expected partial (0 < done < planned), status says '${planned0:-?} ${done0:-?} ${state0:-?}'"
+fi
 rc=0
 out=$("$bin" collect "$sig" 2>&1) || rc=$?
 echo "$out" | sed 's/^/  collect: /'
-if [ "$rc" = 0 ]; then
-  echo "note: the tasks finished before USR1 reached them; the resume path was not exercised (use a larger ILC_E2E_STUDY)"
+if [ "$rc" = 5 ] && [ ! -e "$sig/_SUCCESS" ]; then ok "collect after USR1: exit 5 (incomplete), no _SUCCESS"; else bad "collect after USR1: exit $rc (expected 5), _SUCCESS $([ -e "$sig/_SUCCESS" ] && echo present || echo absent)"; fi
+mapfile -t cmds < <(grep '^sbatch --array=' <<<"$out")
+if [ "${#cmds[@]}" = 1 ] && [ "${cmds[0]}" = "sbatch --array=0 $script" ]; then ok "collect lists exactly the rerun of shard 0: ${cmds[0]}"; else bad "collect after USR1: expected the one line 'sbatch --array=0 $script', got: ${cmds[*]:-nothing}"; fi
+rerun=()
+for c in "${cmds[@]}"; do
+  read -r -a argv <<<"$c"
+  rerun+=("$(sbatch --parsable "${argv[@]:1}")")
+done
+t=$SECONDS
+if [ "${#rerun[@]}" -gt 0 ] && wait_jobs "${rerun[@]}" && all_completed "${rerun[@]}"; then
+  ok "rerun COMPLETED 0:0 in $((SECONDS - t)) s"
+  # The rerun's own log: "shard 0/2: P jobs, D already committed, T to run" and "N jobs in ..." (run.rs).
+  log=$(cat "$sig"/_slurm/logs/"${rerun[0]}"_*.out 2>/dev/null || true)
+  line=$(grep -o 'shard 0/2: [0-9]* jobs, [0-9]* already committed, [0-9]* to run' <<<"$log" | tail -n 1 || true)
+  ran=$(sed -n 's/^ilc-sweep run: \([0-9]*\) jobs in .*/\1/p' <<<"$log" | tail -n 1)
+  echo "  rerun: ${line:-no start line}; ran ${ran:-?} jobs"
+  if [ "$line" = "shard 0/2: $planned0 jobs, $done0 already committed, $((planned0 - done0)) to run" ] && [ "$ran" = $((planned0 - done0)) ]; then
+    ok "rerun resumed: skipped the $done0 committed jobs and ran the other $ran"
+  else
+    bad "rerun did not resume from the $done0 committed jobs of $planned0: '${line:-no start line}', ran ${ran:-?}"
+  fi
 else
-  mapfile -t cmds < <(grep '^sbatch --array=' <<<"$out")
-  if [ "${#cmds[@]}" -ge 1 ]; then ok "collect after USR1 lists ${#cmds[@]} rerun command(s)"; else bad "collect after USR1 (exit $rc) printed no 'sbatch --array=' line"; fi
-  rerun=()
-  for c in "${cmds[@]}"; do
-    read -r -a argv <<<"$c"
-    rerun+=("$(sbatch --parsable "${argv[@]:1}")")
-  done
-  [ "${#rerun[@]}" -gt 0 ] && wait_jobs "${rerun[@]}" && all_completed "${rerun[@]}" && ok "reruns COMPLETED 0:0"
+  bad "the rerun of shard 0 did not complete"
 fi
 collect_ok "$sig"
-check_compare "signalled and resumed == single machine" "$sig"
+check_compare "signalled and resumed == single machine" "$sig" "$work/single-signal"
+}
+if [ "$sig_study" != none ]; then
+  stage4
+else
+  echo "!!!!!!!! SKIPPED stage 4 (USR1 and resume): ILC_E2E_SIGNAL_STUDY=none !!!!!!!!"
+fi
 
 echo "e2e: $pass passed, $fail failed"
 [ "$fail" = 0 ]

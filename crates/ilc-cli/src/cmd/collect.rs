@@ -2,7 +2,7 @@
 //! plan (every planned job committed exactly once), prints the `sbatch --array=...` commands that rerun
 //! the missing shards, and marks a complete folder with `DIR/_SUCCESS`.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -39,6 +39,9 @@ pub(crate) struct Collected {
     pub coverage: Coverage<u128>,
     /// Committed jobs per writer id.
     pub by_writer: BTreeMap<String, usize>,
+    /// Of each writer's committed jobs, how many some other commit (of it or another writer) also holds;
+    /// only writers with such jobs appear.
+    pub duplicated_by_writer: BTreeMap<String, usize>,
 }
 
 /// The study the folder's plan names: the study file if it still hashes to what the folder holds,
@@ -85,20 +88,33 @@ pub(crate) fn collect_state(dir: &Path) -> anyhow::Result<Collected> {
     let planned = study
         .jobs()
         .map(|j| ((j.key.0 % u128::from(shards)) as u32, j.key.0));
+    let per_writer = match &reader {
+        Some(r) => r.committed_keys_by_writer()?,
+        None => Vec::new(),
+    };
     let mut committed = Vec::new();
     let mut by_writer = BTreeMap::new();
-    if let Some(r) = &reader {
-        for (id, keys) in r.committed_keys_by_writer()? {
-            by_writer.insert(id.clone(), keys.len());
-            let s = writer_shard(&id);
-            committed.extend(keys.into_iter().map(|k| (s, k)));
-        }
+    for (id, keys) in &per_writer {
+        by_writer.insert(id.clone(), keys.len());
+        let s = writer_shard(id);
+        committed.extend(keys.iter().map(|&k| (s, k)));
     }
     let coverage = Coverage::compute(shards, planned, committed)?;
+    let dup_keys: HashSet<u128> = coverage.duplicates.iter().map(|d| d.key).collect();
+    let mut duplicated_by_writer = BTreeMap::new();
+    if !dup_keys.is_empty() {
+        for (id, keys) in &per_writer {
+            let n = keys.iter().filter(|k| dup_keys.contains(k)).count();
+            if n > 0 {
+                duplicated_by_writer.insert(id.clone(), n);
+            }
+        }
+    }
     Ok(Collected {
         plan,
         coverage,
         by_writer,
+        duplicated_by_writer,
     })
 }
 
@@ -141,12 +157,18 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
             }
         }
         if !c.coverage.duplicates.is_empty() {
+            let writers: Vec<String> = c
+                .duplicated_by_writer
+                .iter()
+                .map(|(w, n)| format!("{w} {n}"))
+                .collect();
             println!(
                 "{} jobs are committed more than once (two runs of different shard counts overlapped); \
                  readers see them twice. Run `ilc-sweep run STUDY --fresh --out {}` to redo the study cleanly",
                 c.coverage.duplicates.len(),
                 dir.display()
             );
+            println!("doubly committed jobs by writer: {}", writers.join(", "));
         }
         if !c.coverage.unexpected.is_empty() {
             println!(
@@ -161,7 +183,22 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     let rec = ilc_store::recover_all(&dir, version)
         .with_context(|| format!("tidying {}", dir.display()))?;
     if !rec.removed.is_empty() {
-        println!("removed {} crash leftovers", rec.removed.len());
+        println!(
+            "removed {} crash leftovers (files no manifest lists; never counted or read):",
+            rec.removed.len()
+        );
+        for p in rec.removed.iter().take(20) {
+            println!("  {}", p.strip_prefix(&dir).unwrap_or(p).display());
+        }
+        if rec.removed.len() > 20 {
+            println!("  ...");
+        }
+    }
+    if !rec.rolled_forward.is_empty() {
+        println!(
+            "moved {} committed parts out of staging (a writer stopped between its commit and the move)",
+            rec.rolled_forward.len()
+        );
     }
     if args.compact {
         let r = ilc_store::compact(&dir, version, &WriterOptions::default())
