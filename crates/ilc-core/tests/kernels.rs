@@ -175,7 +175,7 @@ fn structured_kernels_do_not_depend_on_batch_composition() {
 /// Largest disagreement between `kernel` and the dense kernel over every trial of the case from
 /// `seed`: signals e and u relative to the largest |.| seen so far in the run, and curves relative
 /// to the largest value of that curve so far. `None`: skipped (ill-conditioned loop or > 1e100).
-fn kernel_disagreement(seed: u64, trials: usize, perturbed: bool) -> Option<([f64; 2], bool)> {
+fn kernel_disagreement(seed: u64, trials: usize, perturbed: bool) -> Option<([f64; 2], FftPath)> {
     let case = random_case(seed);
     let (m, r) = (case.plant.n_outputs(), case.plant.n_inputs());
     let law = case.law.normalise(&case.gains, m, r).unwrap();
@@ -215,7 +215,8 @@ fn kernel_disagreement(seed: u64, trials: usize, perturbed: bool) -> Option<([f6
         return None;
     }
     // Whether the Markov sequences of G, T and S decay (second half of the horizon no larger
-    // than the first): the FFT kernel's accuracy claim (see kernel/fft.rs) holds there.
+    // than the first); reported separately, since the plain FFT (one block) failed on the
+    // growing ones (up to 2.8e2) and the block partition of kernel/fft.rs is chosen for them.
     let n = case.n_samples;
     let decaying = [op.markov(), op.t_blocks(), op.s_blocks()]
         .iter()
@@ -231,11 +232,42 @@ fn kernel_disagreement(seed: u64, trials: usize, perturbed: bool) -> Option<([f6
             };
             half(n / 2, n) <= half(0, n / 2)
         });
+    // The FFT kernel as chosen, and with every head H = 0, 1, 2, 4, ... < N, each with its
+    // admissible tail block B(H) and with B(H) / 2 (the error bound of kernel/fft.rs holds for
+    // every block up to B(H)), always by transforms, so that the transform path runs on every
+    // case (the chosen kernel sums these short horizons directly).
+    let chosen = FftConvolution::new(&op);
+    let (chosen_head, chosen_block) = chosen.partition();
+    let path = FftPath {
+        direct: chosen_head == n || chosen_block < 16,
+        blocks: (n - chosen_head).div_ceil(chosen_block),
+        decaying,
+        columns: [0; 2],
+    };
+    let mut fft_kernels: Vec<FftConvolution> = vec![chosen];
+    let mut head = 0;
+    while head < n {
+        let b = FftConvolution::tail_block_for(&op, head);
+        fft_kernels.push(FftConvolution::with_partition(&op, head, b));
+        if b > 1 {
+            fft_kernels.push(FftConvolution::with_partition(&op, head, b / 2));
+        }
+        head = if head == 0 { 1 } else { 2 * head };
+    }
+    let mut runs: Vec<(usize, Vec<JobOutcome>)> =
+        vec![(0, run_with(Kernel::StateSpace, &op, &jobs))];
+    let mut columns = [0usize; 2];
+    for k in &mut fft_kernels {
+        runs.push((1, run_batch_with_kernel(&op, &jobs, k, Par::Seq)));
+        let (direct, transformed) = k.columns_run();
+        columns[0] += direct;
+        columns[1] += transformed;
+    }
     let mut worst = [0.0_f64; 2];
-    for (ki, kernel) in [Kernel::StateSpace, Kernel::Fft].into_iter().enumerate() {
-        let other = run_with(kernel, &op, &jobs);
+    for (ki, other) in runs {
+        let name = [Kernel::StateSpace, Kernel::Fft][ki].name();
         for (a, b) in other.iter().zip(&dense) {
-            assert_eq!(a.kernel, kernel.name());
+            assert_eq!(a.kernel, name);
             assert_eq!(a.trials_run, b.trials_run);
             assert_eq!(a.termination, b.termination);
             let (mut se, mut su) = (1e-300_f64, 1e-300_f64);
@@ -254,7 +286,18 @@ fn kernel_disagreement(seed: u64, trials: usize, perturbed: bool) -> Option<([f6
             }
         }
     }
-    Some((worst, decaying))
+    Some((worst, FftPath { columns, ..path }))
+}
+
+/// How the FFT kernel ran a case: as chosen, directly summed or by `blocks` tail blocks;
+/// whether the case's Markov sequences decay; how many columns all the FFT kernels of the case
+/// summed directly and by transforms.
+#[derive(Clone, Copy)]
+struct FftPath {
+    direct: bool,
+    blocks: usize,
+    decaying: bool,
+    columns: [usize; 2],
 }
 
 proptest! {
@@ -262,50 +305,63 @@ proptest! {
 
     /// Random stable and unstable plants, SISO and MIMO, D = 0 and D != 0, lead 0-2, all four
     /// laws, random gains, x0 and initial input, deterministic and perturbed: the state-space and
-    /// FFT kernels agree with the dense kernel to 1e-9 relative on every trial.
+    /// FFT kernels agree with the dense kernel to 1e-9 relative on every trial (the FFT kernel
+    /// as chosen and with every admissible block length, growing Markov sequences included).
     #[test]
     fn kernels_agree_with_dense(seed in any::<u64>(), extra in 0usize..6, perturbed in any::<bool>()) {
-        if let Some(([ss, fft], decaying)) = kernel_disagreement(seed, 15 + extra, perturbed) {
+        if let Some(([ss, fft], _)) = kernel_disagreement(seed, 15 + extra, perturbed) {
             prop_assert!(ss < 1e-9, "seed {seed}: state-space vs dense {ss:e}");
-            if decaying {
-                // 1e-6, not 1e-9: random cases reach 1.2e-8 (the FFT's rounding is absolute
-                // over the horizon, so samples far below the trial's largest lose digits).
-                prop_assert!(fft < 1e-6, "seed {seed}: fft vs dense {fft:e}");
-            }
+            prop_assert!(fft < 1e-9, "seed {seed}: fft vs dense {fft:e}");
         }
     }
 }
 
-/// The generator's space on fixed seeds: reports the worst disagreement of each kernel. The
-/// state-space kernel agrees on every case; the FFT kernel on every case whose Markov sequences
-/// decay (on growing ones its uniform absolute rounding is not relative per sample: reported).
+/// The generator's space on fixed seeds: reports the worst disagreement of each kernel, the
+/// FFT kernel's separately on cases whose Markov sequences decay and on growing ones (where the
+/// plain one-block FFT reached 2.8e2), and how the FFT kernel ran them. Both kernels agree to
+/// 1e-9 on every case.
 #[test]
 fn worst_kernel_disagreement_over_fixed_seeds() {
     let mut worst = [0.0_f64; 3];
     let (mut ran, mut decaying_cases) = (0, 0);
+    let (mut direct, mut one_block, mut several) = (0, 0, 0);
+    let mut columns = [0usize; 2];
     for seed in 0..200u64 {
-        if let Some((w, decaying)) = kernel_disagreement(seed, 20, seed % 2 == 1) {
+        if let Some((w, path)) = kernel_disagreement(seed, 20, seed % 2 == 1) {
             ran += 1;
             worst[0] = worst[0].max(w[0]);
-            if decaying {
+            if path.decaying {
                 decaying_cases += 1;
                 worst[1] = worst[1].max(w[1]);
             } else {
                 worst[2] = worst[2].max(w[1]);
             }
+            columns[0] += path.columns[0];
+            columns[1] += path.columns[1];
+            match (path.direct, path.blocks) {
+                (true, _) => direct += 1,
+                (false, 1) => one_block += 1,
+                _ => several += 1,
+            }
         }
     }
     eprintln!(
         "kernel disagreement vs dense over {ran} cases: state-space {:e}; fft {:e} on {decaying_cases} \
-         decaying cases, {:e} on the growing ones",
-        worst[0], worst[1], worst[2]
+         decaying cases, {:e} on the growing ones (fft as chosen: {direct} direct, {one_block} one \
+         block, {several} several blocks; with every head and admissible block, {} kernel calls' \
+         columns by transforms, {} directly)",
+        worst[0], worst[1], worst[2], columns[1], columns[0]
     );
     assert!(ran >= 150, "too many skipped cases: {ran}");
     assert!(
-        decaying_cases >= 50,
-        "too few decaying cases: {decaying_cases}"
+        decaying_cases >= 50 && ran - decaying_cases >= 10,
+        "too few decaying or growing cases: {decaying_cases} of {ran}"
     );
-    assert!(worst[0] < 1e-9 && worst[1] < 1e-6, "worst {worst:?}");
+    assert!(
+        columns[1] >= columns[0] / 4,
+        "transforms ran too rarely: {columns:?}"
+    );
+    assert!(worst.iter().all(|&w| w < 1e-9), "worst {worst:?}");
 }
 
 /// N = 20,000 (a 10 s trial at 2 kHz): the state-space kernel runs on an operator that never
@@ -384,5 +440,76 @@ fn cost_model_choices() {
     );
     for k in KERNELS {
         assert!(!k.name().is_empty());
+    }
+}
+
+/// Long horizons by the FFT kernel against the state-space kernel (which agrees with the dense
+/// one to ~1e-14 above), 4 trials: E3 at N = 20,000 (slowly varying Markov sequences: the plain
+/// FFT, H = 0 and one block), a coarsely sampled fast plant at N = 4000 (a fast initial decay:
+/// a short directly summed head, long tail blocks) and an unstable one growing by ~1e7 over
+/// N = 4000 (several tail blocks). No N x N matrix is built; agreement to 1e-9 relative.
+#[test]
+fn fft_kernel_long_horizons_agree_with_state_space() {
+    let fast = DiscretePlant::new(
+        Mat::from_fn(2, 2, |i, j| [[0.3, 0.5], [0.0, -0.2]][i][j]),
+        Mat::from_fn(2, 1, |i, _| [1.0, 0.7][i]),
+        Mat::from_fn(1, 2, |_, j| [1.0, 0.4][j]),
+        Mat::zeros(1, 1),
+        0.05,
+    )
+    .unwrap();
+    let growing = DiscretePlant::new(
+        Mat::from_fn(2, 2, |i, j| [[1.004, 0.1], [0.0, 0.5]][i][j]),
+        Mat::from_fn(2, 1, |i, _| [0.5, 1.0][i]),
+        Mat::from_fn(1, 2, |_, j| [1.0, 1.0][j]),
+        Mat::from_fn(1, 1, |_, _| 0.5),
+        0.05,
+    )
+    .unwrap();
+    for (name, plant, n, k2) in [
+        ("e3", e3(20_000), 20_000, 0.2),
+        ("fast", fast, 4000, 0.2),
+        ("growing", growing, 4000, 0.0),
+    ] {
+        let gains = Gains::scalars(0.3, 0.1, k2, 0.0);
+        let law = Law::Fast.normalise(&gains, 1, 1).unwrap();
+        let op = Operator::new_structured(&plant, n, Lead::Auto, &law.k2).unwrap();
+        let yd = Mat::from_fn(n, 1, |i, _| (10.0 * i as f64 / n as f64).sin());
+        let settings = record_all(4);
+        let jobs: Vec<JobInput<'_>> = (0..2)
+            .map(|k| JobInput {
+                reference: yd.as_ref(),
+                initial_input: None,
+                x0: None,
+                law: &law,
+                settings: &settings,
+                seed: k,
+            })
+            .collect();
+        // T and S by block forward substitution (O(N^2), once per operator): not timed.
+        let _ = op.t_blocks();
+        let t0 = std::time::Instant::now();
+        let mut fft = FftConvolution::new(&op);
+        let partition = fft.partition();
+        let a = run_batch_with_kernel(&op, &jobs, &mut fft, Par::Seq);
+        let elapsed = t0.elapsed();
+        let b = run_with(Kernel::StateSpace, &op, &jobs);
+        assert!(!op.dense_built(), "{name}: no N x N matrix was built");
+        let mut worst = 0.0_f64;
+        for (x, y) in a.iter().zip(&b) {
+            let (mut se, mut su) = (1e-300_f64, 1e-300_f64);
+            for (s, t) in x.signals.iter().zip(&y.signals) {
+                se = se.max(max_abs(&t.e));
+                su = su.max(max_abs(&t.u));
+                let d = (max_abs(&(&s.e - &t.e)) / se).max(max_abs(&(&s.u - &t.u)) / su);
+                worst = worst.max(d);
+            }
+        }
+        eprintln!(
+            "{name}: N = {n}, (H, B) = {partition:?}, columns (direct, transforms) = {:?}, \
+             2 jobs x 4 trials in {elapsed:?}, fft vs state-space {worst:e}",
+            fft.columns_run()
+        );
+        assert!(worst < 1e-9, "{name}: fft vs state-space {worst:e}");
     }
 }

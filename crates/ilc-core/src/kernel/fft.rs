@@ -1,19 +1,76 @@
-//! The FFT kernel: causal convolutions with the Markov sequences by real FFT.
+//! The FFT kernel: causal convolutions with the Markov sequences, the leading lags summed
+//! directly and the rest by blocks, by real FFT.
 //!
 //! G, T = (I + G K2)^-1 G and S = (I + G K2)^-1 are block lower-triangular Toeplitz, so
-//! `G u`, `T w` and `S r` are causal convolutions of length N with the Markov blocks
-//! h_j, t_j, s_j. Zero-padded to a power of two L >= 2N - 1, a linear convolution is a product
-//! of spectra; the closed-loop solve is therefore exact (T and S are formed once per operator
-//! by block forward substitution, [`Operator::t_blocks`]), not an iteration. O(N log N) per job
-//! and channel, O(N) memory: for long horizons when only Markov parameters are known. Each
-//! column is transformed on its own, so a job's numbers do not depend on its batch.
+//! `G u`, `T w` and `S r` are causal convolutions y_i = sum_{j <= i} h_j x_{i-j} (i < N) with
+//! the Markov blocks h_j, t_j, s_j (one scalar convolution per channel pair). The closed-loop
+//! solve is therefore exact (T and S are formed once per operator by block forward
+//! substitution, [`Operator::t_blocks`]), not an iteration. O(N) memory and nothing N x N: for
+//! long horizons when only Markov parameters are known. Every column is computed on its own with
+//! the operator's partition, so a job's numbers do not depend on its batch.
 //!
-//! An FFT's rounding error is uniform over the output (about eps log L max|h| max|x|), so a
-//! Markov sequence that grows along the horizon (an unstable plant or closed loop) would swamp
-//! the early samples. The kernel therefore convolves exponentially weighted sequences,
-//! h_j rho^-j and x_i rho^-i, and rescales the output by rho^i (exact in exact arithmetic);
-//! rho >= 1 is the growth rate of the sequences between the two halves of the horizon (capped
-//! so that rho^N <= 1e200: a trial growing faster than that diverges anyway).
+//! # Partition
+//!
+//! The lags are split at a head length H: y = sum_{j < H} h_j x_{i-j} (summed directly, H N
+//! products) + the tail, the convolution of h'_l = h_{H+l} with x, shifted by H. The tail is cut
+//! into K = ceil((N - H) / B) blocks of B lags (B a power of two): h'^p holds the lags
+//! [pB, pB + B), x^q the samples [qB, qB + B), and h' * x = sum_{p+q<K} h'^p * x^q. Block spectra
+//! of length 2B are formed once per operator (h') and once per column (x); output block s
+//! (samples [sB, sB + 2B - 1), overlap-added) is one inverse transform of sum_{p+q=s} H^p X^q.
+//! Cost per channel pair: ~ 2 H N (direct) + 20 K B log2(2B) (transforms) + 4 K^2 B (spectral
+//! products) flops; H = 0, B = N (K = 1) is the plain zero-padded FFT.
+//!
+//! # Error bound, and the choice of H and B
+//!
+//! A transform of length L has a normwise error (about c eps log2 L relative, in the 2-norm), so
+//! one zero-padded FFT over the whole horizon computes every y_i with an absolute error of about
+//! eps log2 L ||h||_2 ||x||_2: uniform over the output. Where a Markov sequence grows or decays
+//! by orders of magnitude along the horizon (unstable plants or loops, fast decay) samples far
+//! below the largest lose their digits, and the iteration carries the loss over the trials
+//! (random cases reached 1.8e-9 relative with decaying and 2.8e2 with growing sequences, against
+//! the dense kernel). By blocks the error is instead, for output i in output blocks s - 1 and s,
+//!
+//!   |err_i| <= c eps log2(2B) sum over pairs (p, q) with p + q in {s - 1, s} of
+//!              ||h'^p||_2 ||x^q||_2  <=  c eps B log2(2B) sum_{p, q} max|h'^p| max|x^q|.
+//!
+//! Every such pair (p, q) contains a lag pair (j, i - H - j) with j in block p and i - H - j in
+//! block q, distinct pairs distinct ones. So if H'_j >= |h'_j| is an envelope that varies by at
+//! most a factor D inside every block, and X likewise with a factor D_x,
+//!
+//!   |err_i| <= c eps B log2(2B) D D_x (H' * X)_{i - H}   (the direct head: eps H (|h| * |x|)_i),
+//!
+//! the direct summation bound eps N (|h| * |x|)_i of the dense kernel with |h|, |x| replaced by
+//! their envelopes and N by B log2(2B) D D_x (a worst case; rounding errors add up like a random
+//! walk, ~ sqrt(B) less). The envelope of a Markov sequence's tail is H'_j =
+//! max(min(max_{H <= j' <= j} |h_j'|, max_{j' >= j} |h_j'|), f max_j |h_j|): running maxima from
+//! both sides, so oscillation and zero crossings do not count as variation, growth and decay do,
+//! floored at f = [`ENVELOPE_FLOOR`] of the sequence's peak.
+//!
+//! For every H in 0, 1, 2, 4, ..., N, B(H) is the largest power of two (at most N - H rounded
+//! up) for which the tail envelopes of all Markov sequences of G, T and S (each channel pair)
+//! vary by at most D = [`BLOCK_RANGE`] inside every block; the (H, B(H)) of least estimated cost
+//! is the operator's partition ([`FftConvolution::partition_for`]). A fast initial decay goes
+//! to the head (a short H, long blocks after it); a sequence that grows along the whole horizon
+//! by a factor Gamma needs K ~ log(Gamma) / log(D) blocks, at most a few hundred within f64's
+//! range. Bounded and slowly varying sequences keep (nearly) the plain FFT (H <= 1, K = 1).
+//!
+//! The inputs change per trial, so D_x is bounded per column: the column's tail block length is
+//! the longest power of two at most B for which the maxima of neighbouring half-blocks of every
+//! input channel (samples below N - H) differ by at most [`INPUT_RANGE`] (half-blocks below f
+//! of the channel's peak skipped). A monotone input therefore varies by at most INPUT_RANGE^2
+//! = D inside a block (a non-monotone one is not bounded by this rule: there the bound above
+//! is a model, checked by the tests), and an input that starts from zero (a ramp, a sine) or has
+//! zero runs keeps long blocks: its small samples are its start, not a growth. A column whose
+//! block would be below [`DIRECT_BELOW`] is summed directly (N^2 / 2 products; it takes a
+//! variation of more than INPUT_RANGE between neighbouring runs of 8 samples, which the
+//! long-horizon tests do not show). The choice depends on the column alone, so batch
+//! independence holds.
+//!
+//! The tests check the result, not only the model: the property test and the fixed seeds of
+//! `tests/kernels.rs` compare with the dense kernel on every trial (1e-9 relative) with the
+//! chosen partition and, by transforms, with every head and its admissible blocks; long
+//! horizons (N = 4000 and 20,000, decaying and growing) are compared with the state-space
+//! kernel.
 
 use super::TrialKernel;
 use crate::operator::Operator;
@@ -24,35 +81,60 @@ use std::sync::Arc;
 
 pub(super) const NAME: &str = "fft";
 
-/// Spectra of one operator's Markov sequences and the FFT workspaces.
+/// D of the module docs: the largest variation of a Markov sequence's envelope inside a block.
+pub const BLOCK_RANGE: f64 = 16.0;
+/// The largest ratio of neighbouring half-block maxima of an input inside the tail.
+pub const INPUT_RANGE: f64 = 4.0;
+/// f of the module docs: the envelope's floor relative to the sequence's largest |h_j|.
+pub const ENVELOPE_FLOOR: f64 = 1e-24;
+
+/// Block lengths below this are summed directly (no transforms).
+pub const DIRECT_BELOW: usize = 16;
+
+/// Transforms of length 2B and their scratch space.
+struct Plan {
+    forward: Arc<dyn RealToComplex<f64>>,
+    inverse: Arc<dyn ComplexToReal<f64>>,
+    scratch_fwd: Vec<Complex<f64>>,
+    scratch_inv: Vec<Complex<f64>>,
+}
+
+/// The lags (summed directly) and tail block spectra of one operator's Markov blocks, and the
+/// workspaces.
 pub struct FftConvolution {
     n: usize,
     m: usize,
     r: usize,
-    len: usize,
-    forward: Arc<dyn RealToComplex<f64>>,
-    inverse: Arc<dyn ComplexToReal<f64>>,
-    /// Spectra of the m x r blocks of G, block (a, k) at index a r + k (built on first use).
-    g: Vec<Vec<Complex<f64>>>,
-    /// Spectra of T's blocks (m x r).
-    t: Vec<Vec<Complex<f64>>>,
-    /// Spectra of S's blocks (m x m).
-    s: Vec<Vec<Complex<f64>>>,
-    /// rho^-i and rho^i, i < N (all ones for sequences that do not grow).
-    down: Vec<f64>,
-    up: Vec<f64>,
+    /// H and the longest B of the module docs.
+    head: usize,
+    block: usize,
+    /// Plans for B = 2^level, built on first use.
+    plans: Vec<Option<Plan>>,
+    /// Per operator (G, T, S) and channel pair (a, k) at index a cols + k: the N lags. Built on
+    /// first use.
+    lags: [Vec<Vec<f64>>; 3],
+    /// Per operator, level (B = 2^level) and channel pair: the tail block spectra of length
+    /// B + 1 (block p at p (B + 1)). Built on first use.
+    tails: [Vec<Vec<Vec<Complex<f64>>>>; 3],
+    /// Tail block spectra of one column's input channels (r + m slots of K (B + 1) <= 2 N + 2).
+    xs: Vec<Vec<Complex<f64>>>,
     buf: Vec<f64>,
-    spec: Vec<Complex<f64>>,
-    acc: Vec<Vec<Complex<f64>>>,
-    scratch_fwd: Vec<Complex<f64>>,
-    scratch_inv: Vec<Complex<f64>>,
+    acc: Vec<Complex<f64>>,
+    /// One input channel of a column and one output channel's direct sums.
+    xcol: Vec<f64>,
+    ycol: Vec<f64>,
+    /// Columns whose block length falls below this are summed directly.
+    direct_below: usize,
+    /// Columns summed directly and by transforms so far.
+    columns: [usize; 2],
 }
 
 impl std::fmt::Debug for FftConvolution {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FftConvolution")
             .field("n", &self.n)
-            .field("len", &self.len)
+            .field("head", &self.head)
+            .field("block", &self.block)
             .finish_non_exhaustive()
     }
 }
@@ -60,70 +142,127 @@ impl std::fmt::Debug for FftConvolution {
 /// Which operator a term convolves with.
 #[derive(Clone, Copy)]
 enum Which {
-    G,
-    T,
-    S,
+    G = 0,
+    T = 1,
+    S = 2,
 }
 
+/// The block lengths 2^level, level < LEVELS.
+const LEVELS: usize = usize::BITS as usize;
+
 impl FftConvolution {
-    /// A kernel for `op`. Builds nothing N x N; the spectra are formed on first use.
+    /// A kernel for `op` with the partition of the module docs ([`Self::partition_for`]).
+    /// Builds nothing N x N; the spectra are formed on first use.
     pub fn new(op: &Operator) -> Self {
-        let (n, m, r) = (op.n_samples(), op.n_outputs(), op.n_inputs());
-        let len = (2 * n).next_power_of_two().max(2);
-        let mut planner = RealFftPlanner::<f64>::new();
-        let forward = planner.plan_fft_forward(len);
-        let inverse = planner.plan_fft_inverse(len);
-        let half = len / 2 + 1;
-        let rho = growth_rate(op);
-        let down: Vec<f64> = (0..n).map(|i| rho.powi(-(i as i32))).collect();
-        let up: Vec<f64> = (0..n).map(|i| rho.powi(i as i32)).collect();
+        let (head, block) = Self::partition_for(op);
         Self {
-            down,
-            up,
+            direct_below: DIRECT_BELOW,
+            ..Self::with_partition(op, head, block)
+        }
+    }
+
+    /// A kernel with a given head length H (at most N) and longest tail block length B
+    /// (rounded up to a power of two, at most N - H rounded up; per column the inputs' envelopes
+    /// may shorten it), the tail always by transforms (also for blocks below [`DIRECT_BELOW`]).
+    /// For tests and benchmarks: the error bound of the module docs holds for
+    /// any B up to the one the envelopes allow after that head; longer blocks bring back the
+    /// plain FFT's uniform rounding.
+    pub fn with_partition(op: &Operator, head: usize, block: usize) -> Self {
+        let (n, m, r) = (op.n_samples(), op.n_outputs(), op.n_inputs());
+        let head = head.min(n);
+        let rest = n - head;
+        let block = block
+            .max(1)
+            .next_power_of_two()
+            .min(rest.max(1).next_power_of_two());
+        Self {
             n,
             m,
             r,
-            len,
-            scratch_fwd: forward.make_scratch_vec(),
-            scratch_inv: inverse.make_scratch_vec(),
-            forward,
-            inverse,
-            g: Vec::new(),
-            t: Vec::new(),
-            s: Vec::new(),
-            buf: vec![0.0; len],
-            spec: vec![Complex::new(0.0, 0.0); half],
-            acc: vec![vec![Complex::new(0.0, 0.0); half]; m],
+            head,
+            block,
+            plans: (0..LEVELS).map(|_| None).collect(),
+            lags: Default::default(),
+            tails: Default::default(),
+            xs: vec![vec![Complex::new(0.0, 0.0); 2 * rest + 2]; r + m],
+            buf: vec![0.0; 2 * block],
+            acc: vec![Complex::new(0.0, 0.0); block + 1],
+            xcol: vec![0.0; n],
+            ycol: vec![0.0; n],
+            direct_below: 1,
+            columns: [0; 2],
         }
     }
 
-    /// Spectra of the blocks of a stacked Markov sequence ((N m) x cols).
-    fn spectra(&mut self, blocks: MatRef<'_, f64>, cols: usize) -> Vec<Vec<Complex<f64>>> {
-        let (n, m) = (self.n, self.m);
-        let mut out = Vec::with_capacity(m * cols);
-        for a in 0..m {
-            for k in 0..cols {
-                self.buf.fill(0.0);
-                for j in 0..n {
-                    self.buf[j] = blocks[(j * m + a, k)] * self.down[j];
-                }
-                let mut s = vec![Complex::new(0.0, 0.0); self.len / 2 + 1];
-                self.forward
-                    .process_with_scratch(&mut self.buf, &mut s, &mut self.scratch_fwd)
-                    .expect("buffer lengths come from the plan");
-                out.push(s);
-            }
-        }
-        out
+    /// (H, B) of the module docs for `op`: for each head length H in 0, 1, 2, 4, ..., N the
+    /// longest admissible tail block B(H), and of those the pair of least estimated cost.
+    pub fn partition_for(op: &Operator) -> (usize, usize) {
+        partition(op)
+    }
+
+    /// B(H) of the module docs: the longest tail block length the envelopes of `op`'s Markov
+    /// sequences admit after a head of `head` lags.
+    pub fn tail_block_for(op: &Operator, head: usize) -> usize {
+        tail_block(&magnitudes(op), op.n_samples(), head)
+    }
+
+    /// How many columns this kernel has computed by direct sums only and with tail transforms.
+    pub fn columns_run(&self) -> (usize, usize) {
+        (self.columns[0], self.columns[1])
+    }
+
+    /// The kernel's head length H and longest tail block length B.
+    pub fn partition(&self) -> (usize, usize) {
+        (self.head, self.block)
     }
 
     fn ensure(&mut self, op: &Operator, which: Which) {
-        match which {
-            Which::G if self.g.is_empty() => self.g = self.spectra(op.markov(), self.r),
-            Which::T if self.t.is_empty() => self.t = self.spectra(op.t_blocks(), self.r),
-            Which::S if self.s.is_empty() => self.s = self.spectra(op.s_blocks(), self.m),
-            _ => {}
+        let w = which as usize;
+        if !self.lags[w].is_empty() {
+            return;
         }
+        let (seq, cols) = match which {
+            Which::G => (op.markov(), self.r),
+            Which::T => (op.t_blocks(), self.r),
+            Which::S => (op.s_blocks(), self.m),
+        };
+        let (n, m) = (self.n, self.m);
+        for a in 0..m {
+            for k in 0..cols {
+                self.lags[w].push((0..n).map(|j| seq[(j * m + a, k)]).collect());
+            }
+        }
+        self.tails[w] = (0..LEVELS).map(|_| Vec::new()).collect();
+    }
+
+    /// The plan and the operator's tail spectra for B = 2^level.
+    fn ensure_level(&mut self, which: Which, level: usize) {
+        let b = 1usize << level;
+        if self.plans[level].is_none() {
+            let mut planner = RealFftPlanner::<f64>::new();
+            let forward = planner.plan_fft_forward(2 * b);
+            let inverse = planner.plan_fft_inverse(2 * b);
+            self.plans[level] = Some(Plan {
+                scratch_fwd: forward.make_scratch_vec(),
+                scratch_inv: inverse.make_scratch_vec(),
+                forward,
+                inverse,
+            });
+        }
+        let w = which as usize;
+        if !self.tails[w][level].is_empty() {
+            return;
+        }
+        let (head, rest) = (self.head, self.n - self.head);
+        let blocks = rest.div_ceil(b);
+        let mut tails = Vec::with_capacity(self.lags[w].len());
+        for h in &self.lags[w] {
+            let mut s = vec![Complex::new(0.0, 0.0); blocks * (b + 1)];
+            let plan = self.plans[level].as_mut().expect("planned above");
+            block_spectra(plan, &mut self.buf, b, rest, |l| h[head + l], &mut s);
+            tails.push(s);
+        }
+        self.tails[w][level] = tails;
     }
 
     /// For every column: `out = base + sum over terms of sign * (H x)`, each term
@@ -134,87 +273,300 @@ impl FftConvolution {
         base: Option<MatRef<'_, f64>>,
         mut out: MatMut<'_, f64>,
     ) {
-        let (n, m, len) = (self.n, self.m, self.len);
-        let scale = 1.0 / len as f64;
+        let (n, m) = (self.n, self.m);
+        let rest = n - self.head;
         for c in 0..out.ncols() {
-            for acc in self.acc.iter_mut() {
-                acc.fill(Complex::new(0.0, 0.0));
-            }
-            for &(which, x, ch, sign) in terms {
-                let spectra = match which {
-                    Which::G => &self.g,
-                    Which::T => &self.t,
-                    Which::S => &self.s,
+            for i in 0..n * m {
+                out[(i, c)] = match base {
+                    Some(b) => b[(i, c)],
+                    None => 0.0,
                 };
+            }
+            // The column's block length: also the inputs' envelopes (samples i < N - H) vary by
+            // at most BLOCK_RANGE inside a block.
+            let mut block = self.block;
+            for &(_, x, ch, _) in terms {
                 for k in 0..ch {
-                    self.buf.fill(0.0);
-                    for i in 0..n {
-                        self.buf[i] = x[(i * ch + k, c)] * self.down[i];
+                    for (i, v) in self.xcol[..rest].iter_mut().enumerate() {
+                        let a = x[(i * ch + k, c)].abs();
+                        *v = if a.is_finite() { a } else { f64::MAX };
                     }
-                    self.forward
-                        .process_with_scratch(&mut self.buf, &mut self.spec, &mut self.scratch_fwd)
-                        .expect("buffer lengths come from the plan");
-                    for (a, acc) in self.acc.iter_mut().enumerate() {
-                        let h = &spectra[a * ch + k];
-                        for ((z, hz), xz) in acc.iter_mut().zip(h).zip(&self.spec) {
-                            *z += hz * xz * sign;
+                    let mag = &self.xcol[..rest];
+                    let peak = mag.iter().fold(0.0_f64, |a, &b| a.max(b));
+                    block = admissible(mag, peak, block);
+                }
+            }
+            if rest == 0 || block < self.direct_below {
+                self.columns[0] += 1;
+                self.apply_direct(terms, n, c, out.as_mut());
+            } else {
+                self.columns[1] += 1;
+                if self.head > 0 {
+                    self.apply_direct(terms, self.head, c, out.as_mut());
+                }
+                self.apply_tail(terms, block.trailing_zeros() as usize, c, out.as_mut());
+            }
+        }
+    }
+
+    /// Direct sums over the first `lags` lags, sum_{j < min(lags, i + 1)} h_j x_{i - j}, added
+    /// to column `c`.
+    fn apply_direct(
+        &mut self,
+        terms: &[(Which, MatRef<'_, f64>, usize, f64)],
+        lags: usize,
+        c: usize,
+        mut out: MatMut<'_, f64>,
+    ) {
+        let (n, m) = (self.n, self.m);
+        for a in 0..m {
+            self.ycol.fill(0.0);
+            for &(which, x, ch, sign) in terms {
+                for k in 0..ch {
+                    for (i, v) in self.xcol.iter_mut().enumerate() {
+                        *v = x[(i * ch + k, c)];
+                    }
+                    let h = &self.lags[which as usize][a * ch + k];
+                    for (i, y) in self.ycol.iter_mut().enumerate() {
+                        let len = lags.min(i + 1);
+                        let xs = &self.xcol[i + 1 - len..=i];
+                        let mut v = 0.0;
+                        for (hj, xj) in h[..len].iter().zip(xs.iter().rev()) {
+                            v += hj * xj;
                         }
+                        *y += sign * v;
                     }
                 }
             }
-            for a in 0..m {
-                let acc = &mut self.acc[a];
+            for i in 0..n {
+                out[(i * m + a, c)] += self.ycol[i];
+            }
+        }
+    }
+
+    /// The tail's partitioned convolution of the module docs with B = 2^level, added to
+    /// column `c` of `out`.
+    fn apply_tail(
+        &mut self,
+        terms: &[(Which, MatRef<'_, f64>, usize, f64)],
+        level: usize,
+        c: usize,
+        mut out: MatMut<'_, f64>,
+    ) {
+        for &(which, _, _, _) in terms {
+            self.ensure_level(which, level);
+        }
+        let (m, head) = (self.m, self.head);
+        let rest = self.n - head;
+        let b = 1usize << level;
+        let nb = rest.div_ceil(b);
+        let half = b + 1;
+        let scale = 1.0 / (2 * b) as f64;
+        let plan = self.plans[level].as_mut().expect("planned in ensure_level");
+        let buf = &mut self.buf[..2 * b];
+        let acc = &mut self.acc[..half];
+        // Block spectra of every input channel of every term (samples i < N - H).
+        let mut slot = 0;
+        for &(_, x, ch, _) in terms {
+            for k in 0..ch {
+                let xs = &mut self.xs[slot][..nb * half];
+                block_spectra(plan, buf, b, rest, |i| x[(i * ch + k, c)], xs);
+                slot += 1;
+            }
+        }
+        for a in 0..m {
+            for s in 0..nb {
+                acc.fill(Complex::new(0.0, 0.0));
+                let mut slot = 0;
+                for &(which, _, ch, sign) in terms {
+                    let spectra = &self.tails[which as usize][level];
+                    for k in 0..ch {
+                        let h = &spectra[a * ch + k];
+                        let xs = &self.xs[slot];
+                        for p in 0..=s {
+                            let q = s - p;
+                            let hp = &h[p * half..(p + 1) * half];
+                            let xq = &xs[q * half..(q + 1) * half];
+                            for ((z, hz), xz) in acc.iter_mut().zip(hp).zip(xq) {
+                                *z += hz * xz * sign;
+                            }
+                        }
+                        slot += 1;
+                    }
+                }
                 // A real signal's spectrum has real DC and Nyquist bins; drop the rounding.
                 acc[0].im = 0.0;
-                let last = acc.len() - 1;
-                acc[last].im = 0.0;
-                self.inverse
-                    .process_with_scratch(acc, &mut self.buf, &mut self.scratch_inv)
+                acc[b].im = 0.0;
+                plan.inverse
+                    .process_with_scratch(acc, buf, &mut plan.scratch_inv)
                     .expect("buffer lengths come from the plan");
-                for i in 0..n {
-                    let row = i * m + a;
-                    let v = self.buf[i] * scale * self.up[i];
-                    out[(row, c)] = match base {
-                        Some(b) => b[(row, c)] + v,
-                        None => v,
-                    };
+                for (t, v) in buf.iter().enumerate() {
+                    let i = s * b + t;
+                    if i >= rest {
+                        break;
+                    }
+                    out[((i + head) * m + a, c)] += v * scale;
                 }
             }
         }
     }
 }
 
-/// The weighting rate rho of the module docs: the largest over the Markov sequences of G, T
-/// and S of (max |h_j| over the second half / max over the first half)^(1 / half), at least 1
-/// (so bounded or decaying sequences, transient bumps included, are not weighted).
-fn growth_rate(op: &Operator) -> f64 {
-    let (n, m) = (op.n_samples(), op.n_outputs());
-    let half = n / 2;
-    if half == 0 {
-        return 1.0;
-    }
-    let mut rho = 1.0_f64;
-    for seq in [op.markov(), op.t_blocks(), op.s_blocks()] {
-        let range_max = |lo: usize, hi: usize| {
-            let mut v = 0.0_f64;
-            for row in lo * m..hi * m {
-                for k in 0..seq.ncols() {
-                    v = v.max(seq[(row, k)].abs());
-                }
+/// Block spectra (length 2B transforms of B samples, zero-padded) of `seq(l)`, l < `len`.
+fn block_spectra(
+    plan: &mut Plan,
+    buf: &mut [f64],
+    b: usize,
+    len: usize,
+    seq: impl Fn(usize) -> f64,
+    out: &mut [Complex<f64>],
+) {
+    let buf = &mut buf[..2 * b];
+    let half = b + 1;
+    for p in 0..len.div_ceil(b) {
+        buf.fill(0.0);
+        for (t, v) in buf[..b].iter_mut().enumerate() {
+            let l = p * b + t;
+            if l < len {
+                *v = seq(l);
             }
-            v
-        };
-        let (head, tail) = (range_max(0, half), range_max(half, n));
-        if head > 0.0 && head.is_finite() && tail > head {
-            rho = rho.max((tail / head).powf(1.0 / half as f64));
+        }
+        plan.forward
+            .process_with_scratch(
+                buf,
+                &mut out[p * half..(p + 1) * half],
+                &mut plan.scratch_fwd,
+            )
+            .expect("buffer lengths come from the plan");
+    }
+}
+
+/// [`FftConvolution::partition_for`].
+fn partition(op: &Operator) -> (usize, usize) {
+    let n = op.n_samples();
+    let mags = magnitudes(op);
+    let mut best = (n, 1, cost(n, n, 1));
+    let mut head = 0;
+    while head < n {
+        let block = tail_block(&mags, n, head);
+        let c = cost(n, head, block);
+        if c < best.2 {
+            best = (head, block, c);
+        }
+        head = if head == 0 { 1 } else { 2 * head };
+    }
+    (best.0, best.1)
+}
+
+/// |h_j| of every channel pair of G, T and S (non-finite values count as the largest).
+fn magnitudes(op: &Operator) -> Vec<Vec<f64>> {
+    let (n, m) = (op.n_samples(), op.n_outputs());
+    let mut mags = Vec::new();
+    for seq in [op.markov(), op.t_blocks(), op.s_blocks()] {
+        for a in 0..m {
+            for k in 0..seq.ncols() {
+                mags.push(
+                    (0..n)
+                        .map(|j| {
+                            let v = seq[(j * m + a, k)].abs();
+                            if v.is_finite() { v } else { f64::MAX }
+                        })
+                        .collect(),
+                );
+            }
         }
     }
-    let cap = 10f64.powf(200.0 / n as f64);
-    if rho.is_finite() {
-        rho.min(cap)
-    } else {
-        cap
+    mags
+}
+
+/// B(H) of the module docs: the longest power of two (at most N - H rounded up) for which the
+/// tail envelopes after `head` lags vary by at most [`BLOCK_RANGE`] inside every block.
+fn tail_block(mags: &[Vec<f64>], n: usize, head: usize) -> usize {
+    let head = head.min(n);
+    let rest = n - head;
+    let mut block = rest.max(1).next_power_of_two();
+    let mut env = vec![0.0_f64; rest];
+    for mag in mags {
+        envelope(mag, head, &mut env);
+        while block > 1 && !within_range(&env, block) {
+            block /= 2;
+        }
     }
+    block
+}
+
+/// Estimated flops per channel pair of head H and tail blocks B (the module docs).
+fn cost(n: usize, head: usize, block: usize) -> f64 {
+    let (nf, hf, bf) = (n as f64, head as f64, block as f64);
+    let k = ((n - head) as f64 / bf).ceil();
+    let transforms = if k > 0.0 {
+        20.0 * k * bf * (2.0 * bf).log2()
+    } else {
+        0.0
+    };
+    2.0 * hf * (nf - hf / 2.0) + transforms + 4.0 * k * k * bf
+}
+
+/// The tail envelope H'_l (l < N - H) of the module docs of |h| = `mag` after `head` lags.
+fn envelope(mag: &[f64], head: usize, env: &mut [f64]) {
+    let peak = mag.iter().fold(0.0_f64, |a, &b| a.max(b));
+    let floor = peak * ENVELOPE_FLOOR;
+    let tail = &mag[head..];
+    let mut run = 0.0_f64;
+    for (e, &v) in env.iter_mut().zip(tail).rev() {
+        run = run.max(v);
+        *e = run;
+    }
+    let mut run = 0.0_f64;
+    for (e, &v) in env.iter_mut().zip(tail) {
+        run = run.max(v);
+        *e = e.min(run).max(floor);
+    }
+}
+
+/// Whether `env` varies by at most [`BLOCK_RANGE`] inside every block of `block` samples.
+fn within_range(env: &[f64], block: usize) -> bool {
+    env.chunks(block).all(|c| {
+        let (lo, hi) = c.iter().fold((f64::INFINITY, 0.0_f64), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+        hi <= lo * BLOCK_RANGE || hi == 0.0
+    })
+}
+
+/// Whether `mag` (magnitudes) varies slowly at the scale of blocks of `block` samples: the
+/// maxima of consecutive half-blocks differ by at most a factor [`BLOCK_RANGE`], half-blocks
+/// whose maximum is at most [`ENVELOPE_FLOOR`] times `peak` skipped (zero runs, a finite
+/// sequence's end, a start from zero, values far below the peak).
+fn slow_variation(mag: &[f64], peak: f64, block: usize) -> bool {
+    let sub = block / 2;
+    if sub == 0 {
+        return true;
+    }
+    let floor = peak * ENVELOPE_FLOOR;
+    let mut prev: Option<f64> = None;
+    for run in mag.chunks(sub) {
+        let hi = run.iter().fold(0.0_f64, |a, &b| a.max(b));
+        if hi <= floor {
+            continue;
+        }
+        if let Some(p) = prev {
+            if hi > INPUT_RANGE * p || p > INPUT_RANGE * hi {
+                return false;
+            }
+        }
+        prev = Some(hi);
+    }
+    true
+}
+
+/// The longest power of two at most `block` for which `mag` varies slowly
+/// ([`slow_variation`], floor relative to `peak`).
+fn admissible(mag: &[f64], peak: f64, mut block: usize) -> usize {
+    while block > 1 && !slow_variation(mag, peak, block) {
+        block /= 2;
+    }
+    block
 }
 
 impl TrialKernel for FftConvolution {
