@@ -60,11 +60,13 @@
 //! of the channel's peak skipped). A monotone input therefore varies by at most INPUT_RANGE^2
 //! = D inside a block (a non-monotone one is not bounded by this rule: there the bound above
 //! is a model, checked by the tests), and an input that starts from zero (a ramp, a sine) or has
-//! zero runs keeps long blocks: its small samples are its start, not a growth. A column whose
-//! block would be below [`DIRECT_BELOW`] is summed directly (N^2 / 2 products; it takes a
-//! variation of more than INPUT_RANGE between neighbouring runs of 8 samples, which the
-//! long-horizon tests do not show). The choice depends on the column alone, so batch
-//! independence holds.
+//! zero runs keeps long blocks: its small samples are its start, not a growth. Where the rule
+//! would give a block below [`DIRECT_BELOW`] because of the input's first samples (a signal
+//! that crosses zero early while it grows), the samples t < T0 (T0 = 8, 16, 32, ..., at most
+//! half the tail) are convolved with the tail lags directly (T0 N products) and the rule is
+//! applied to the rest; a column for which even that fails is summed directly (N^2 / 2
+//! products; the long-horizon tests do not show one). The choice depends on the column alone,
+//! so batch independence holds.
 //!
 //! The tests check the result, not only the model: the property test and the fixed seeds of
 //! `tests/kernels.rs` compare with the dense kernel on every trial (1e-9 relative) with the
@@ -284,18 +286,17 @@ impl FftConvolution {
             }
             // The column's block length: also the inputs' envelopes (samples i < N - H) vary by
             // at most BLOCK_RANGE inside a block.
-            let mut block = self.block;
-            for &(_, x, ch, _) in terms {
-                for k in 0..ch {
-                    for (i, v) in self.xcol[..rest].iter_mut().enumerate() {
-                        let a = x[(i * ch + k, c)].abs();
-                        *v = if a.is_finite() { a } else { f64::MAX };
-                    }
-                    let mag = &self.xcol[..rest];
-                    let peak = mag.iter().fold(0.0_f64, |a, &b| a.max(b));
-                    block = admissible(mag, peak, block);
+            // The column's block length: also the inputs' samples i < N - H vary slowly
+            // ([`slow_variation`]). An input start that does not (t < T0, T0 = 0, 8, 16, ... at
+            // most half the tail) is convolved with the tail lags directly instead.
+            let mut start = 0;
+            let block = loop {
+                let block = self.input_block(terms, c, start);
+                if block >= self.direct_below || rest == 0 || 2 * start.max(4) > rest {
+                    break block;
                 }
-            }
+                start = (2 * start).max(8);
+            };
             if rest == 0 || block < self.direct_below {
                 self.columns[0] += 1;
                 self.apply_direct(terms, n, c, out.as_mut());
@@ -304,7 +305,71 @@ impl FftConvolution {
                 if self.head > 0 {
                     self.apply_direct(terms, self.head, c, out.as_mut());
                 }
-                self.apply_tail(terms, block.trailing_zeros() as usize, c, out.as_mut());
+                if start > 0 {
+                    self.apply_start(terms, start, c, out.as_mut());
+                }
+                let level = block.trailing_zeros() as usize;
+                self.apply_tail(terms, level, start, c, out.as_mut());
+            }
+        }
+    }
+
+    /// The longest power of two at most B for which every input channel of column `c`, samples
+    /// below `start` zeroed, varies slowly over its samples i < N - H.
+    fn input_block(
+        &mut self,
+        terms: &[(Which, MatRef<'_, f64>, usize, f64)],
+        c: usize,
+        start: usize,
+    ) -> usize {
+        let rest = self.n - self.head;
+        let mut block = self.block;
+        for &(_, x, ch, _) in terms {
+            for k in 0..ch {
+                for (i, v) in self.xcol[..rest].iter_mut().enumerate() {
+                    let a = if i < start {
+                        0.0
+                    } else {
+                        x[(i * ch + k, c)].abs()
+                    };
+                    *v = if a.is_finite() { a } else { f64::MAX };
+                }
+                let mag = &self.xcol[..rest];
+                let peak = mag.iter().fold(0.0_f64, |a, &b| a.max(b));
+                block = admissible(mag, peak, block);
+            }
+        }
+        block
+    }
+
+    /// The tail lags (j >= H) against the input samples t < `start`, summed directly:
+    /// y_i += sum_{t < start, i - t >= H} h_{i - t} x_t.
+    fn apply_start(
+        &mut self,
+        terms: &[(Which, MatRef<'_, f64>, usize, f64)],
+        start: usize,
+        c: usize,
+        mut out: MatMut<'_, f64>,
+    ) {
+        let (n, m, head) = (self.n, self.m, self.head);
+        for a in 0..m {
+            self.ycol.fill(0.0);
+            for &(which, x, ch, sign) in terms {
+                for k in 0..ch {
+                    let h = &self.lags[which as usize][a * ch + k];
+                    for t in 0..start.min(n) {
+                        let xt = sign * x[(t * ch + k, c)];
+                        if xt == 0.0 {
+                            continue;
+                        }
+                        for (y, hj) in self.ycol[t + head..].iter_mut().zip(&h[head..]) {
+                            *y += hj * xt;
+                        }
+                    }
+                }
+            }
+            for i in 0..n {
+                out[(i * m + a, c)] += self.ycol[i];
             }
         }
     }
@@ -344,12 +409,13 @@ impl FftConvolution {
         }
     }
 
-    /// The tail's partitioned convolution of the module docs with B = 2^level, added to
-    /// column `c` of `out`.
+    /// The tail's partitioned convolution of the module docs with B = 2^level (input samples
+    /// below `start` left out: [`Self::apply_start`]), added to column `c` of `out`.
     fn apply_tail(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
         level: usize,
+        start: usize,
         c: usize,
         mut out: MatMut<'_, f64>,
     ) {
@@ -370,7 +436,8 @@ impl FftConvolution {
         for &(_, x, ch, _) in terms {
             for k in 0..ch {
                 let xs = &mut self.xs[slot][..nb * half];
-                block_spectra(plan, buf, b, rest, |i| x[(i * ch + k, c)], xs);
+                let xi = |i: usize| if i < start { 0.0 } else { x[(i * ch + k, c)] };
+                block_spectra(plan, buf, b, rest, xi, xs);
                 slot += 1;
             }
         }
