@@ -3,6 +3,7 @@
 //! `cargo bench -p ilc-core --bench kernels -- --quick` (short measurement times). Each
 //! iteration is one closed-loop trial (`closed_loop`, e = S r - T w) of every job in the call;
 //! criterion's throughput is set in elements = jobs, so "elem/s" is trials per second per thread.
+//! `closed_loop_trial_2threads` runs the lane kernel on both cores (trials/s over both threads).
 //! The dense kernel stops at N = 4000 (its N x N operators are 2 x 128 MB at N = 4000 for SISO
 //! and 2 x 2 GB at N = 16000).
 
@@ -41,7 +42,7 @@ fn bench(c: &mut Criterion) {
             } else {
                 Operator::new_structured(&plant, n, Lead::Auto, &k2).unwrap()
             };
-            for jobs in [1usize, 64] {
+            for jobs in [1usize, 64, 256] {
                 let w = Mat::from_fn(n, jobs, |i, j| ((i + 3 * j) as f64 * 0.01).sin());
                 let sr = Mat::from_fn(n, jobs, |i, j| ((i * j) as f64 * 0.02).cos());
                 let mut e = Mat::<f64>::zeros(n, jobs);
@@ -62,5 +63,44 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+/// The lane kernel on 2 threads (the machine's cores), as the engine runs it: each thread owns
+/// a kernel and half of 512 jobs and runs 20 trials per iteration (so thread start-up is a small
+/// part of an iteration). "elem/s" is trials per second over both threads, N = 201, n = 2.
+fn two_threads(c: &mut Criterion) {
+    let mut group = c.benchmark_group("closed_loop_trial_2threads");
+    group
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_millis(1500))
+        .sample_size(10);
+    let (n, jobs, trials) = (201usize, 512usize, 20usize);
+    let plant = e3(n);
+    let k2 = Mat::from_fn(1, 1, |_, _| 0.1);
+    let op = Operator::new_structured(&plant, n, Lead::Auto, &k2).unwrap();
+    let half = jobs / 2;
+    let w = Mat::from_fn(n, half, |i, j| ((i + 3 * j) as f64 * 0.01).sin());
+    let sr = Mat::from_fn(n, half, |i, j| ((i * j) as f64 * 0.02).cos());
+    let mut outs = [Mat::<f64>::zeros(n, half), Mat::<f64>::zeros(n, half)];
+    let mut kernels = [
+        Kernel::StateSpace.instantiate(&op),
+        Kernel::StateSpace.instantiate(&op),
+    ];
+    group.throughput(Throughput::Elements((jobs * trials) as u64));
+    group.bench_function(BenchmarkId::new("state-space/jobs512", n), |b| {
+        b.iter(|| {
+            std::thread::scope(|s| {
+                for (k, e) in kernels.iter_mut().zip(outs.iter_mut()) {
+                    let (op, w, sr) = (&op, &w, &sr);
+                    s.spawn(move || {
+                        for _ in 0..trials {
+                            k.closed_loop(op, w.as_ref(), sr.as_ref(), e.as_mut(), Par::Seq);
+                        }
+                    });
+                }
+            })
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench, two_threads);
 criterion_main!(benches);

@@ -10,9 +10,16 @@
 //! ```
 //!
 //! which is e = S r - T w exactly (forward substitution of the lifted system, sample by sample).
-//! Jobs advance [`LANES`] at a time in lane arrays (structure of arrays over jobs); the lane loops
-//! are plain loops the compiler vectorises. Lanes never interact and the last group is padded
-//! with zero lanes, so a job's arithmetic is the same whatever its neighbours.
+//!
+//! Jobs advance [`LANES`] at a time. A block of job columns is first transposed into lane-major
+//! workspaces (sample-major rows of `LANES` jobs), the recursion then runs on contiguous
+//! `[f64; LANES]` arrays that the compiler turns into SIMD instructions (the per-sample chain
+//! C x -> e -> u -> x' of one job is serial, so many independent lanes are what keeps the FMA
+//! units busy), and the result is transposed back. The common small shapes (n <= 4 states, SISO,
+//! and 2 x 2 with n <= 4) are monomorphised, so their loops are fully unrolled with no bounds
+//! checks; other shapes run the same code with run-time sizes. Lanes never interact and a short
+//! last block is padded with zero lanes, so a job's arithmetic is the same whatever its
+//! neighbours and its position in the batch.
 
 use super::TrialKernel;
 use crate::operator::Operator;
@@ -20,10 +27,12 @@ use faer::{MatMut, MatRef, Par};
 
 pub(super) const NAME: &str = "state-space";
 
-/// Jobs advanced together in one lane group.
-pub const LANES: usize = 8;
+/// Jobs advanced together in one full lane block.
+pub const LANES: usize = 32;
 
-type Lane = [f64; LANES];
+/// Width of the blocks that take the jobs left over after the full blocks (a lone job pays for
+/// this many lanes, not [`LANES`]).
+pub const TAIL_LANES: usize = 8;
 
 /// What one recursion pass computes.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -34,10 +43,57 @@ enum Mode {
     Closed,
 }
 
-/// The state-space lane kernel (see the module docs). Holds the plant's matrices flattened
-/// row-major and lane workspaces; allocation-free after construction.
+/// Sizes of the recursion: states, outputs, inputs. Implemented by compile-time shapes (so the
+/// loops unroll) and by a run-time shape (the fallback); the recursion is written once over it.
+trait Shape: Copy {
+    fn n(self) -> usize;
+    fn m(self) -> usize;
+    fn r(self) -> usize;
+}
+
+#[derive(Clone, Copy)]
+struct Fixed<const N: usize, const M: usize, const R: usize>;
+
+impl<const N: usize, const M: usize, const R: usize> Shape for Fixed<N, M, R> {
+    #[inline(always)]
+    fn n(self) -> usize {
+        N
+    }
+    #[inline(always)]
+    fn m(self) -> usize {
+        M
+    }
+    #[inline(always)]
+    fn r(self) -> usize {
+        R
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Dynamic {
+    n: usize,
+    m: usize,
+    r: usize,
+}
+
+impl Shape for Dynamic {
+    #[inline(always)]
+    fn n(self) -> usize {
+        self.n
+    }
+    #[inline(always)]
+    fn m(self) -> usize {
+        self.m
+    }
+    #[inline(always)]
+    fn r(self) -> usize {
+        self.r
+    }
+}
+
+/// The plant's matrices and the loop gains, flattened row-major.
 #[derive(Debug, Clone)]
-pub struct StateSpaceLanes {
+struct Coefficients {
     n: usize,
     m: usize,
     r: usize,
@@ -47,12 +103,170 @@ pub struct StateSpaceLanes {
     d: Vec<f64>,
     k2: Vec<f64>,
     m0_inv: Vec<f64>,
-    x: Vec<Lane>,
-    x_next: Vec<Lane>,
-    w: Vec<Lane>,
-    v: Vec<Lane>,
-    e: Vec<Lane>,
-    u: Vec<Lane>,
+}
+
+/// Instruction sets the recursion is compiled for, detected once per kernel. Only the vector
+/// width changes: the arithmetic is the same IEEE operations in the same order (Rust never
+/// contracts `a + b * c` into an FMA), so every path gives bit-identical results.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Isa {
+    Baseline,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Isa {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Baseline
+    }
+}
+
+/// Lane-major buffers of blocks of `W` lanes: one `[f64; W]` row per sample and channel.
+#[derive(Debug, Clone)]
+struct Workspace<const W: usize> {
+    /// w (or u), N r rows.
+    w: Vec<[f64; W]>,
+    /// The reference term r, N m rows.
+    r: Vec<[f64; W]>,
+    /// The computed errors, N m rows.
+    e: Vec<[f64; W]>,
+    /// State, next state, v, e and u of one sample: (2 n + 2 m + r) rows.
+    small: Vec<[f64; W]>,
+}
+
+impl<const W: usize> Workspace<W> {
+    fn new() -> Self {
+        Self {
+            w: Vec::new(),
+            r: Vec::new(),
+            e: Vec::new(),
+            small: Vec::new(),
+        }
+    }
+
+    /// Sizes the buffers for `n_samples` (once per horizon).
+    fn reserve(&mut self, k: &Coefficients, n_samples: usize) {
+        let (n, m, r) = (k.n, k.m, k.r);
+        for (buf, rows) in [
+            (&mut self.w, n_samples * r),
+            (&mut self.r, n_samples * m),
+            (&mut self.e, n_samples * m),
+            (&mut self.small, 2 * n + 2 * m + r),
+        ] {
+            if buf.len() != rows {
+                buf.resize(rows, [0.0; W]);
+            }
+        }
+    }
+}
+
+/// Columns `c0..c0 + width` (`width <= W`) as one block of `W` lanes: transpose in, recur,
+/// transpose out. Compiled once per instruction set (see [`block`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block_body<const W: usize>(
+    k: &Coefficients,
+    ws: &mut Workspace<W>,
+    mode: Mode,
+    w: Option<MatRef<'_, f64>>,
+    r: Option<MatRef<'_, f64>>,
+    base: Option<MatRef<'_, f64>>,
+    out: MatMut<'_, f64>,
+    c0: usize,
+    width: usize,
+) {
+    let n_samples = out.nrows() / k.m;
+    ws.reserve(k, n_samples);
+    if let Some(w) = w {
+        gather(w, c0, width, &mut ws.w);
+    }
+    if let Some(r) = r {
+        gather(r, c0, width, &mut ws.r);
+    }
+    let lanes = Lanes {
+        w: &ws.w,
+        r: &ws.r,
+        e: &mut ws.e,
+        small: &mut ws.small,
+    };
+    recur_shape(k, mode, w.is_some(), r.is_some(), n_samples, lanes);
+    scatter(&ws.e, base, c0, width, out);
+}
+
+/// Generates [`block_body`] compiled with a target feature enabled.
+macro_rules! block_with_feature {
+    ($name:ident, $feature:literal) => {
+        /// [`block_body`] compiled with this instruction set enabled.
+        ///
+        /// # Safety
+        /// The CPU must support the feature (checked by [`Isa::detect`]).
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn $name<const W: usize>(
+            k: &Coefficients,
+            ws: &mut Workspace<W>,
+            mode: Mode,
+            w: Option<MatRef<'_, f64>>,
+            r: Option<MatRef<'_, f64>>,
+            base: Option<MatRef<'_, f64>>,
+            out: MatMut<'_, f64>,
+            c0: usize,
+            width: usize,
+        ) {
+            block_body(k, ws, mode, w, r, base, out, c0, width)
+        }
+    };
+}
+
+block_with_feature!(block_avx2, "avx2");
+block_with_feature!(block_avx512, "avx512f");
+
+/// [`block_body`] on the widest instruction set the CPU has.
+#[allow(clippy::too_many_arguments)]
+fn block<const W: usize>(
+    k: &Coefficients,
+    isa: Isa,
+    ws: &mut Workspace<W>,
+    mode: Mode,
+    w: Option<MatRef<'_, f64>>,
+    r: Option<MatRef<'_, f64>>,
+    base: Option<MatRef<'_, f64>>,
+    out: MatMut<'_, f64>,
+    c0: usize,
+    width: usize,
+) {
+    match isa {
+        Isa::Baseline => block_body(k, ws, mode, w, r, base, out, c0, width),
+        // SAFETY: `Isa::detect` saw the feature on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { block_avx2(k, ws, mode, w, r, base, out, c0, width) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { block_avx512(k, ws, mode, w, r, base, out, c0, width) },
+    }
+}
+
+/// The state-space lane kernel (see the module docs). Holds the plant's matrices flattened
+/// row-major and lane workspaces; allocation-free after the first call for a horizon.
+#[derive(Debug, Clone)]
+pub struct StateSpaceLanes {
+    k: Coefficients,
+    isa: Isa,
+    /// Buffers of the full blocks and of the tail blocks.
+    full: Workspace<LANES>,
+    tail: Workspace<TAIL_LANES>,
 }
 
 fn flat(m: MatRef<'_, f64>) -> Vec<f64> {
@@ -61,33 +275,307 @@ fn flat(m: MatRef<'_, f64>) -> Vec<f64> {
         .collect()
 }
 
+/// Column `c` of `x` as a contiguous slice (every matrix the runner passes has unit row stride).
+fn column<'a>(x: MatRef<'a, f64>, c: usize) -> &'a [f64] {
+    x.col(c)
+        .try_as_col_major()
+        .expect("kernel inputs have contiguous columns")
+        .as_slice()
+}
+
+/// Side of the square tiles the transpositions move through registers.
+const SQ: usize = 8;
+
+/// Columns `c0..c0 + SQ` of `x`, rows `..rows`, as slices.
+#[inline(always)]
+fn column_group<'a>(x: MatRef<'a, f64>, c0: usize, rows: usize) -> [&'a [f64]; SQ] {
+    std::array::from_fn(|q| &column(x, c0 + q)[..rows])
+}
+
+/// Transposes columns `c0..c0 + width` of `x` into lane rows (padded lanes zeroed). Groups of
+/// [`SQ`] full columns move as SQ x SQ tiles (contiguous loads and stores, a transpose in
+/// registers); a partial group element by element.
+#[inline(always)]
+fn gather<const W: usize>(x: MatRef<'_, f64>, c0: usize, width: usize, dst: &mut [[f64; W]]) {
+    let rows = dst.len();
+    debug_assert_eq!(x.nrows(), rows);
+    if width < W {
+        for row in dst.iter_mut() {
+            row[width..].fill(0.0);
+        }
+    }
+    let tiled = rows / SQ * SQ;
+    let mut l0 = 0;
+    while l0 + SQ <= width {
+        let cols = column_group(x, c0 + l0, rows);
+        for i0 in (0..tiled).step_by(SQ) {
+            let t: [[f64; SQ]; SQ] = std::array::from_fn(|q| {
+                let mut v = [0.0; SQ];
+                v.copy_from_slice(&cols[q][i0..i0 + SQ]);
+                v
+            });
+            for (k, row) in dst[i0..i0 + SQ].iter_mut().enumerate() {
+                let lanes = &mut row[l0..l0 + SQ];
+                for q in 0..SQ {
+                    lanes[q] = t[q][k];
+                }
+            }
+        }
+        for (i, row) in dst.iter_mut().enumerate().skip(tiled) {
+            for q in 0..SQ {
+                row[l0 + q] = cols[q][i];
+            }
+        }
+        l0 += SQ;
+    }
+    for l in l0..width {
+        for (row, &v) in dst.iter_mut().zip(column(x, c0 + l)) {
+            row[l] = v;
+        }
+    }
+}
+
+/// Transposes lane rows back into columns `c0..c0 + width` of `out`, adding `base`
+/// (tiles as in [`gather`]).
+#[inline(always)]
+fn scatter<const W: usize>(
+    src: &[[f64; W]],
+    base: Option<MatRef<'_, f64>>,
+    c0: usize,
+    width: usize,
+    mut out: MatMut<'_, f64>,
+) {
+    let rows = src.len();
+    let tiled = rows / SQ * SQ;
+    let mut l0 = 0;
+    while l0 + SQ <= width {
+        let mut it = out.as_mut().subcols_mut(c0 + l0, SQ).col_iter_mut();
+        let cols: [&mut [f64]; SQ] = std::array::from_fn(|_| {
+            let col = it.next().expect("SQ columns");
+            &mut col
+                .try_as_col_major_mut()
+                .expect("kernel outputs have contiguous columns")
+                .as_slice_mut()[..rows]
+        });
+        let bases = base.map(|b| column_group(b, c0 + l0, rows));
+        for i0 in (0..tiled).step_by(SQ) {
+            let t: [[f64; SQ]; SQ] = std::array::from_fn(|k| {
+                let mut v = [0.0; SQ];
+                v.copy_from_slice(&src[i0 + k][l0..l0 + SQ]);
+                v
+            });
+            for q in 0..SQ {
+                let dst = &mut cols[q][i0..i0 + SQ];
+                match &bases {
+                    Some(b) => {
+                        let b = &b[q][i0..i0 + SQ];
+                        for k in 0..SQ {
+                            dst[k] = b[k] + t[k][q];
+                        }
+                    }
+                    None => {
+                        for k in 0..SQ {
+                            dst[k] = t[k][q];
+                        }
+                    }
+                }
+            }
+        }
+        for i in tiled..rows {
+            for q in 0..SQ {
+                let v = src[i][l0 + q];
+                cols[q][i] = match &bases {
+                    Some(b) => b[q][i] + v,
+                    None => v,
+                };
+            }
+        }
+        l0 += SQ;
+    }
+    for l in l0..width {
+        let dst = out
+            .as_mut()
+            .col_mut(c0 + l)
+            .try_as_col_major_mut()
+            .expect("kernel outputs have contiguous columns")
+            .as_slice_mut();
+        match base {
+            Some(b) => {
+                for ((d, row), bv) in dst.iter_mut().zip(src).zip(column(b, c0 + l)) {
+                    *d = bv + row[l];
+                }
+            }
+            None => {
+                for (d, row) in dst.iter_mut().zip(src) {
+                    *d = row[l];
+                }
+            }
+        }
+    }
+}
+
+/// `acc[l] += g * x[l]` for every lane.
+#[inline(always)]
+fn axpy<const W: usize>(acc: &mut [f64; W], g: f64, x: &[f64; W]) {
+    for l in 0..W {
+        acc[l] += g * x[l];
+    }
+}
+
+/// `acc[l] -= g * x[l]` for every lane.
+#[inline(always)]
+fn axmy<const W: usize>(acc: &mut [f64; W], g: f64, x: &[f64; W]) {
+    for l in 0..W {
+        acc[l] -= g * x[l];
+    }
+}
+
+/// The lane buffers of one block, viewed as rows of `W` lanes.
+struct Lanes<'a, const W: usize> {
+    w: &'a [[f64; W]],
+    r: &'a [[f64; W]],
+    e: &'a mut [[f64; W]],
+    small: &'a mut [[f64; W]],
+}
+
+/// One recursion pass over `n_samples` samples of one lane block: reads `w` (if `has_w`) and
+/// `r` (if `has_r`), writes `e`. The state starts at zero.
+#[inline(always)]
+fn recur<S: Shape, const W: usize>(
+    sh: S,
+    k: &Coefficients,
+    mode: Mode,
+    has_w: bool,
+    has_r: bool,
+    n_samples: usize,
+    lanes: Lanes<'_, W>,
+) {
+    let zero = [0.0; W];
+    let (n, m, ni) = (sh.n(), sh.m(), sh.r());
+    let (a, b, c, d) = (&k.a[..n * n], &k.b[..n * ni], &k.c[..m * n], &k.d[..m * ni]);
+    let (k2, m0_inv) = (&k.k2[..ni * m], &k.m0_inv[..m * m]);
+    let (x, rest) = lanes.small.split_at_mut(n);
+    let (x_next, rest) = rest.split_at_mut(n);
+    let (v, rest) = rest.split_at_mut(m);
+    let (ev, rest) = rest.split_at_mut(m);
+    let u = &mut rest[..ni];
+    x.fill(zero);
+    let w_all = &lanes.w[..if has_w { n_samples * ni } else { 0 }];
+    let r_all = &lanes.r[..if has_r { n_samples * m } else { 0 }];
+    let e_all = &mut lanes.e[..n_samples * m];
+    for i in 0..n_samples {
+        let wi = if has_w {
+            &w_all[i * ni..(i + 1) * ni]
+        } else {
+            &[]
+        };
+        // v = r - C x - D w.
+        for aa in 0..m {
+            let mut acc = if has_r { r_all[i * m + aa] } else { zero };
+            for s in 0..n {
+                axmy(&mut acc, c[aa * n + s], &x[s]);
+            }
+            for (kk, wk) in wi.iter().enumerate() {
+                axmy(&mut acc, d[aa * ni + kk], wk);
+            }
+            v[aa] = acc;
+        }
+        match mode {
+            Mode::Open => {
+                ev.copy_from_slice(v);
+                if has_w {
+                    u.copy_from_slice(wi);
+                } else {
+                    u.fill(zero);
+                }
+            }
+            Mode::Closed => {
+                // e = (I + D K2)^-1 v, u = w + K2 e.
+                for aa in 0..m {
+                    let mut acc = zero;
+                    for bb in 0..m {
+                        axpy(&mut acc, m0_inv[aa * m + bb], &v[bb]);
+                    }
+                    ev[aa] = acc;
+                }
+                for kk in 0..ni {
+                    let mut acc = if has_w { wi[kk] } else { zero };
+                    for aa in 0..m {
+                        axpy(&mut acc, k2[kk * m + aa], &ev[aa]);
+                    }
+                    u[kk] = acc;
+                }
+            }
+        }
+        e_all[i * m..(i + 1) * m].copy_from_slice(ev);
+        // x <- A x + B u.
+        for s in 0..n {
+            let mut acc = zero;
+            for t in 0..n {
+                axpy(&mut acc, a[s * n + t], &x[t]);
+            }
+            for kk in 0..ni {
+                axpy(&mut acc, b[s * ni + kk], &u[kk]);
+            }
+            x_next[s] = acc;
+        }
+        x.copy_from_slice(x_next);
+    }
+}
+
+/// Dispatches to a monomorphised recursion for the common small shapes.
+#[inline(always)]
+fn recur_shape<const W: usize>(
+    k: &Coefficients,
+    mode: Mode,
+    has_w: bool,
+    has_r: bool,
+    n_samples: usize,
+    lanes: Lanes<'_, W>,
+) {
+    macro_rules! fixed {
+        ($($n:literal, $m:literal, $r:literal);*) => {
+            match (k.n, k.m, k.r) {
+                $(($n, $m, $r) => {
+                    // The per-sample state on the stack: with every index a constant after
+                    // unrolling, it lives in registers.
+                    let mut small = [[0.0; W]; 2 * $n + 2 * $m + $r];
+                    let lanes = Lanes { small: &mut small, ..lanes };
+                    recur(Fixed::<$n, $m, $r>, k, mode, has_w, has_r, n_samples, lanes)
+                })*
+                (n, m, r) => recur(Dynamic { n, m, r }, k, mode, has_w, has_r, n_samples, lanes),
+            }
+        };
+    }
+    fixed!(1, 1, 1; 2, 1, 1; 3, 1, 1; 4, 1, 1; 2, 2, 2; 3, 2, 2; 4, 2, 2)
+}
+
 impl StateSpaceLanes {
     /// A kernel for `op`'s plant and K2 (reads only the plant, K2 and (I + D K2)^-1: no lifted matrix).
     pub fn new(op: &Operator) -> Self {
         let p = op.plant();
-        let (n, m, r) = (p.n_states(), p.n_outputs(), p.n_inputs());
         Self {
-            n,
-            m,
-            r,
-            a: flat(p.a()),
-            b: flat(p.b()),
-            c: flat(p.c()),
-            d: flat(p.d()),
-            k2: flat(op.k2()),
-            m0_inv: flat(op.feedthrough_inv()),
-            x: vec![[0.0; LANES]; n],
-            x_next: vec![[0.0; LANES]; n],
-            w: vec![[0.0; LANES]; r],
-            v: vec![[0.0; LANES]; m],
-            e: vec![[0.0; LANES]; m],
-            u: vec![[0.0; LANES]; r],
+            k: Coefficients {
+                n: p.n_states(),
+                m: p.n_outputs(),
+                r: p.n_inputs(),
+                a: flat(p.a()),
+                b: flat(p.b()),
+                c: flat(p.c()),
+                d: flat(p.d()),
+                k2: flat(op.k2()),
+                m0_inv: flat(op.feedthrough_inv()),
+            },
+            isa: Isa::detect(),
+            full: Workspace::new(),
+            tail: Workspace::new(),
         }
     }
 
-    /// One pass over the samples for every column: `e = sign * (S r - T w)`-style recursion.
-    /// `w` (N r x J) may be absent (zero), `r` (N m x J) may be absent (zero); `base` is added
-    /// to the result when given.
+    /// One pass over the samples for every column: the recursion of the module docs with
+    /// inputs `w` (N r x J, absent = zero) and references `r` (N m x J, absent = zero);
+    /// `base` is added to the result when given. Full blocks of [`LANES`] jobs, then blocks of
+    /// [`TAIL_LANES`]; a lane's arithmetic is the same in either.
     fn run(
         &mut self,
         mode: Mode,
@@ -96,106 +584,18 @@ impl StateSpaceLanes {
         base: Option<MatRef<'_, f64>>,
         mut out: MatMut<'_, f64>,
     ) {
-        let (n, m, ni) = (self.n, self.m, self.r);
+        let (k, isa) = (&self.k, self.isa);
         let j = out.ncols();
-        let n_samples = out.nrows() / m;
         let mut c0 = 0;
+        while j - c0 >= LANES {
+            let o = out.as_mut();
+            block(k, isa, &mut self.full, mode, w, r, base, o, c0, LANES);
+            c0 += LANES;
+        }
         while c0 < j {
-            let width = LANES.min(j - c0);
-            for x in self.x.iter_mut() {
-                *x = [0.0; LANES];
-            }
-            for i in 0..n_samples {
-                // Inputs of this sample (zero in padded lanes).
-                for k in 0..ni {
-                    let wk = &mut self.w[k];
-                    *wk = [0.0; LANES];
-                    if let Some(w) = w {
-                        for (l, v) in wk.iter_mut().enumerate().take(width) {
-                            *v = w[(i * ni + k, c0 + l)];
-                        }
-                    }
-                }
-                // v = r - C x - D w.
-                for a in 0..m {
-                    let mut acc = [0.0; LANES];
-                    if let Some(r) = r {
-                        for (l, v) in acc.iter_mut().enumerate().take(width) {
-                            *v = r[(i * m + a, c0 + l)];
-                        }
-                    }
-                    for (s, x) in self.x.iter().enumerate() {
-                        let cs = self.c[a * n + s];
-                        for l in 0..LANES {
-                            acc[l] -= cs * x[l];
-                        }
-                    }
-                    for (k, wk) in self.w.iter().enumerate() {
-                        let dk = self.d[a * ni + k];
-                        for l in 0..LANES {
-                            acc[l] -= dk * wk[l];
-                        }
-                    }
-                    self.v[a] = acc;
-                }
-                match mode {
-                    Mode::Open => {
-                        self.e.copy_from_slice(&self.v);
-                        self.u.copy_from_slice(&self.w);
-                    }
-                    Mode::Closed => {
-                        // e = (I + D K2)^-1 v, u = w + K2 e.
-                        for a in 0..m {
-                            let mut acc = [0.0; LANES];
-                            for (b, vb) in self.v.iter().enumerate() {
-                                let g = self.m0_inv[a * m + b];
-                                for l in 0..LANES {
-                                    acc[l] += g * vb[l];
-                                }
-                            }
-                            self.e[a] = acc;
-                        }
-                        for k in 0..ni {
-                            let mut acc = self.w[k];
-                            for (a, ea) in self.e.iter().enumerate() {
-                                let g = self.k2[k * m + a];
-                                for l in 0..LANES {
-                                    acc[l] += g * ea[l];
-                                }
-                            }
-                            self.u[k] = acc;
-                        }
-                    }
-                }
-                for a in 0..m {
-                    let ea = &self.e[a];
-                    for l in 0..width {
-                        let row = i * m + a;
-                        out[(row, c0 + l)] = match base {
-                            Some(b) => b[(row, c0 + l)] + ea[l],
-                            None => ea[l],
-                        };
-                    }
-                }
-                // x <- A x + B u.
-                for s in 0..n {
-                    let mut acc = [0.0; LANES];
-                    for (t, xt) in self.x.iter().enumerate() {
-                        let g = self.a[s * n + t];
-                        for l in 0..LANES {
-                            acc[l] += g * xt[l];
-                        }
-                    }
-                    for (k, uk) in self.u.iter().enumerate() {
-                        let g = self.b[s * ni + k];
-                        for l in 0..LANES {
-                            acc[l] += g * uk[l];
-                        }
-                    }
-                    self.x_next[s] = acc;
-                }
-                std::mem::swap(&mut self.x, &mut self.x_next);
-            }
+            let width = TAIL_LANES.min(j - c0);
+            let o = out.as_mut();
+            block(k, isa, &mut self.tail, mode, w, r, base, o, c0, width);
             c0 += width;
         }
     }
@@ -242,5 +642,90 @@ impl TrialKernel for StateSpaceLanes {
         let nr = op.n_samples() * op.n_inputs();
         let (w, r) = wr.split_at_row(nr);
         self.run(Mode::Closed, Some(w), Some(r), None, e);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::operator::Lead;
+    use crate::plant::DiscretePlant;
+    use faer::Mat;
+
+    /// A deterministic pseudo-random value in [-0.5, 0.5) from a counter.
+    fn noise(i: usize) -> f64 {
+        let x = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    }
+
+    fn plant(n: usize, m: usize, r: usize) -> DiscretePlant {
+        let mut k = 0;
+        let mut next = |scale: f64| {
+            k += 1;
+            scale * noise(k)
+        };
+        let a = Mat::from_fn(n, n, |i, j| if i == j { 0.5 } else { 0.0 } + next(0.4));
+        let b = Mat::from_fn(n, r, |_, _| next(1.0));
+        let c = Mat::from_fn(m, n, |_, _| next(1.0));
+        let d = Mat::from_fn(m, r, |i, j| if i == j { 1.0 } else { 0.0 } + next(0.2));
+        DiscretePlant::new(a, b, c, d, 0.01).unwrap()
+    }
+
+    /// Every instruction-set path this CPU has, every monomorphised shape and the run-time
+    /// fallback, full and tail blocks: bit-identical to the baseline path.
+    #[test]
+    fn every_isa_path_gives_the_same_bits() {
+        let mut paths = vec![Isa::Baseline];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                paths.push(Isa::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                paths.push(Isa::Avx512);
+            }
+        }
+        eprintln!("instruction-set paths on this CPU: {paths:?}");
+        let jobs = LANES + TAIL_LANES + 3;
+        for (n, m, r) in [
+            (2, 1, 1),
+            (4, 1, 1),
+            (3, 2, 2),
+            (5, 1, 1),
+            (3, 2, 1),
+            (6, 3, 3),
+        ] {
+            let p = plant(n, m, r);
+            let n_samples = 37;
+            let k2 = Mat::from_fn(r, m, |i, j| 0.1 + 0.05 * noise(i * 7 + j));
+            let op = Operator::new_structured(&p, n_samples, Lead::Fixed(0), &k2).unwrap();
+            let w = Mat::from_fn(n_samples * r, jobs, |i, j| noise(i * 1000 + j));
+            let rr = Mat::from_fn(n_samples * m, jobs, |i, j| noise(7_000_000 + i * 1000 + j));
+            let mut want = Mat::<f64>::zeros(n_samples * m, jobs);
+            let mut kernel = StateSpaceLanes::new(&op);
+            kernel.isa = Isa::Baseline;
+            let mut wr = Mat::<f64>::zeros(n_samples * (r + m), jobs);
+            wr.as_mut().subrows_mut(0, n_samples * r).copy_from(&w);
+            wr.as_mut()
+                .subrows_mut(n_samples * r, n_samples * m)
+                .copy_from(&rr);
+            kernel.closed_loop_stacked(&op, wr.as_ref(), want.as_mut(), Par::Seq);
+            assert!(want.norm_max() > 0.0 && want.norm_max().is_finite());
+            for &isa in &paths[1..] {
+                let mut k = StateSpaceLanes::new(&op);
+                k.isa = isa;
+                let mut got = Mat::<f64>::zeros(n_samples * m, jobs);
+                k.closed_loop_stacked(&op, wr.as_ref(), got.as_mut(), Par::Seq);
+                for j in 0..jobs {
+                    for i in 0..n_samples * m {
+                        assert_eq!(
+                            got[(i, j)].to_bits(),
+                            want[(i, j)].to_bits(),
+                            "{isa:?}, shape ({n}, {m}, {r}), row {i}, job {j}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }
