@@ -76,7 +76,29 @@ impl Norm {
     /// The norm from the per-sample maxima a_i = max_j |f_j(t_i)| (see [`sample_maxima`]):
     /// lets several norms share one pass over a signal.
     pub fn eval_maxima(&self, a: &[f64], dt: f64) -> f64 {
-        self.eval_iter(a.iter().copied(), dt)
+        match *self {
+            Norm::Sup => max_slice(a),
+            Norm::Lp(p) if p.is_infinite() => max_slice(a),
+            // L1 and L2 (the common curves): the direct sums vectorised; the rare cases (NaN,
+            // overflow, underflow, all zero) go the general way, which repeats the same sums.
+            Norm::Lp(p) if p == 1.0 || p == 2.0 => {
+                let direct = if p == 1.0 {
+                    sum4_slice(a, |x| x)
+                } else {
+                    sum4_slice(a, |x| x * x)
+                };
+                if direct.is_finite() && direct > 1e-280 {
+                    if p == 1.0 {
+                        direct * dt
+                    } else {
+                        (direct * dt).sqrt()
+                    }
+                } else {
+                    self.eval_iter(a.iter().copied(), dt)
+                }
+            }
+            _ => self.eval_iter(a.iter().copied(), dt),
+        }
     }
 
     fn eval_iter<I: Iterator<Item = f64> + Clone>(&self, a: I, dt: f64) -> f64 {
@@ -136,6 +158,51 @@ fn max_of<I: Iterator<Item = f64>>(a: I) -> f64 {
     } else {
         best
     }
+}
+
+/// [`max_of`] over a slice with eight independent running maxima, so the compiler can use
+/// vector max instructions without a serial dependency. The maximum does not depend on the
+/// order, so the result is the same bits as [`max_of`]'s.
+fn max_slice(a: &[f64]) -> f64 {
+    const K: usize = 8;
+    let mut best = [0.0_f64; K];
+    let mut nan = [false; K];
+    let chunks = a.chunks_exact(K);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for k in 0..K {
+            let x = c[k];
+            best[k] = if x > best[k] { x } else { best[k] };
+            nan[k] |= x.is_nan();
+        }
+    }
+    for (k, &x) in rest.iter().enumerate() {
+        best[k] = if x > best[k] { x } else { best[k] };
+        nan[k] |= x.is_nan();
+    }
+    if nan.iter().any(|&v| v) {
+        f64::NAN
+    } else {
+        max_of(best.into_iter())
+    }
+}
+
+/// [`sum4`] of `f` over a slice, four lanes at a time: element i goes to accumulator i mod 4 in
+/// increasing i, exactly as in [`sum4`], so the bits are the same; the compiler vectorises it.
+#[inline]
+fn sum4_slice(a: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+    let mut acc = [0.0_f64; 4];
+    let chunks = a.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for k in 0..4 {
+            acc[k] += f(c[k]);
+        }
+    }
+    for (k, &x) in rest.iter().enumerate() {
+        acc[k] += f(x);
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
 }
 
 /// Sum with four accumulators (breaks the floating-point add latency chain).
@@ -225,4 +292,49 @@ pub fn lp_norm(f: &[f64], m: usize, dt: f64, p: f64) -> f64 {
 /// Lambda norm max_i exp(-lambda t_i) max_j |f_j(t_i)|, t_i = i dt.
 pub fn lambda_norm(f: &[f64], m: usize, dt: f64, lambda: f64) -> f64 {
     Norm::Lambda(lambda).eval(f, m, dt)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The eight-way slice maximum is bit for bit the serial one, NaN included, for every length.
+    #[test]
+    fn max_slice_equals_the_serial_maximum() {
+        let mut state = 0x2545_F491_4F6C_DD1D_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for len in 0..70 {
+            for case in 0..20 {
+                let mut a: Vec<f64> = (0..len).map(|_| next() * 10.0).collect();
+                if case % 5 == 1 && len > 0 {
+                    let at = (next() * len as f64) as usize % len;
+                    a[at] = f64::NAN;
+                }
+                if case % 5 == 2 && len > 0 {
+                    a[len - 1] = f64::INFINITY;
+                }
+                let (fast, serial) = (max_slice(&a), max_of(a.iter().copied()));
+                assert_eq!(
+                    fast.to_bits(),
+                    serial.to_bits(),
+                    "len {len}, case {case}: {a:?}"
+                );
+                // The slice paths of L1, L2 and sup equal the general iterator path, bit for bit
+                // (also on tiny values that take the rescaled way).
+                for scale in [1.0, 1e-200] {
+                    let b: Vec<f64> = a.iter().map(|x| x * scale).collect();
+                    for norm in [Norm::Lp(1.0), Norm::Lp(2.0), Norm::Sup] {
+                        let fast = norm.eval_maxima(&b, 0.01);
+                        let general = norm.eval_iter(b.iter().copied(), 0.01);
+                        assert_eq!(fast.to_bits(), general.to_bits(), "{norm:?} len {len}");
+                    }
+                }
+            }
+        }
+    }
 }

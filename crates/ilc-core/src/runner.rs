@@ -766,7 +766,11 @@ impl<'j, 'a> Batch<'j, 'a> {
             }
             out.uncontrollable_error_sup = Norm::Sup.eval_maxima(&amax[..lam], dt);
             let ctrl = &amax[lam..];
-            out.controllable_error_sup = Norm::Sup.eval_maxima(ctrl, dt);
+            // Without a lead every sample is controllable: reuse the recorded sup norm.
+            out.controllable_error_sup = match st.sup_idx {
+                Some(k) if lam == 0 => out.curves[k][trial - 1],
+                _ => Norm::Sup.eval_maxima(ctrl, dt),
+            };
             if lam > 0 && out.uncontrollable_error_sup != 0.0 {
                 out.bound_check_applicable = false;
             }

@@ -5,12 +5,13 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use arrow_array::RecordBatch;
-use arrow_schema::SchemaRef;
+use arrow_schema::{DataType, SchemaRef};
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
 use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::{KeyValue, SortingColumn};
 use parquet::file::properties::WriterProperties;
+use parquet::schema::types::ColumnPath;
 
 use arrow_array::cast::AsArray;
 
@@ -42,7 +43,7 @@ impl Default for PartFormat {
     fn default() -> Self {
         Self {
             row_group_rows: 262_144,
-            zstd_level: 3,
+            zstd_level: 1,
         }
     }
 }
@@ -55,7 +56,12 @@ pub(crate) struct FileMeta {
     pub tool_version: String,
 }
 
-fn properties(format: &PartFormat, meta: &FileMeta, table: Table) -> Result<WriterProperties> {
+fn properties(
+    format: &PartFormat,
+    meta: &FileMeta,
+    table: Table,
+    schema: &SchemaRef,
+) -> Result<WriterProperties> {
     let level = ZstdLevel::try_new(format.zstd_level)
         .map_err(pq_err(format!("zstd level {}", format.zstd_level)))?;
     let kv = vec![
@@ -85,14 +91,22 @@ fn properties(format: &PartFormat, meta: &FileMeta, table: Table) -> Result<Writ
             },
         ],
     };
-    Ok(WriterProperties::builder()
+    let mut builder = WriterProperties::builder()
         .set_compression(Compression::ZSTD(level))
         .set_dictionary_enabled(true)
         .set_max_row_group_row_count(Some(format.row_group_rows.max(1)))
         .set_created_by(format!("ilc-sweep {}", meta.tool_version))
         .set_key_value_metadata(Some(kv))
-        .set_sorting_columns(Some(sorting))
-        .build())
+        .set_sorting_columns(Some(sorting));
+    // Measured values (norms, bounds, signals) almost never repeat: a dictionary for them is
+    // built, then abandoned for plain encoding, on every page. Plain from the start.
+    for field in schema.fields() {
+        if matches!(field.data_type(), DataType::Float64 | DataType::Float32) {
+            builder = builder
+                .set_column_dictionary_enabled(ColumnPath::from(field.name().as_str()), false);
+        }
+    }
+    Ok(builder.build())
 }
 
 /// A part file being written under its temporary name.
@@ -112,9 +126,12 @@ impl PartWriter {
         table: Table,
     ) -> Result<Self> {
         let file = File::create(&path).map_err(io_err("create", &path))?;
-        let writer =
-            ArrowWriter::try_new(file, schema.clone(), Some(properties(format, meta, table)?))
-                .map_err(pq_err(&path))?;
+        let writer = ArrowWriter::try_new(
+            file,
+            schema.clone(),
+            Some(properties(format, meta, table, schema)?),
+        )
+        .map_err(pq_err(&path))?;
         Ok(Self {
             path,
             writer,
