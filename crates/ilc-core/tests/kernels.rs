@@ -307,6 +307,9 @@ proptest! {
     /// laws, random gains, x0 and initial input, deterministic and perturbed: the state-space and
     /// FFT kernels agree with the dense kernel to 1e-9 relative on every trial (the FFT kernel
     /// as chosen and with every admissible block length, growing Markov sequences included).
+    /// The saved case seed = 8086356526718208024, extra = 1 (a diverging lead-2 P-type
+    /// iteration whose input grows by orders of magnitude inside the first tail block) reached
+    /// 1.7e-9 before the inputs' block rule checked the first block (kernel/fft.rs).
     #[test]
     fn kernels_agree_with_dense(seed in any::<u64>(), extra in 0usize..6, perturbed in any::<bool>()) {
         if let Some(([ss, fft], _)) = kernel_disagreement(seed, 15 + extra, perturbed) {
@@ -314,6 +317,20 @@ proptest! {
             prop_assert!(fft < 1e-9, "seed {seed}: fft vs dense {fft:e}");
         }
     }
+}
+
+/// The saved property-test case seed = 8086356526718208024, extra = 1, deterministic, run
+/// explicitly: a lead-2 P-type iteration (K2 = 0, N = 37) that diverges, its input growing from
+/// ~0.4 to ~1e4 along the horizon by trial 5 and to ~1e9 by trial 16. With H = 2 the tail is one
+/// block of 64; the inputs' block rule once compared only neighbouring half-block maxima, left
+/// the first half-block unbounded and ran it as one transform: 1.7e-9 against the dense kernel
+/// by trial 16. Bounding the inputs' envelope in every block (kernel/fft.rs) brings it to ~1e-14.
+#[test]
+fn fft_growing_input_inside_first_block() {
+    let ([ss, fft], _) = kernel_disagreement(8086356526718208024, 16, false).expect("not skipped");
+    eprintln!("seed 8086356526718208024, 16 trials: state-space {ss:e}, fft {fft:e}");
+    assert!(ss < 1e-9, "state-space vs dense {ss:e}");
+    assert!(fft < 1e-9, "fft vs dense {fft:e}");
 }
 
 /// The generator's space on fixed seeds: reports the worst disagreement of each kernel, the

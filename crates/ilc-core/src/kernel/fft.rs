@@ -55,18 +55,28 @@
 //! range. Bounded and slowly varying sequences keep (nearly) the plain FFT (H <= 1, K = 1).
 //!
 //! The inputs change per trial, so D_x is bounded per column: the column's tail block length is
-//! the longest power of two at most B for which the maxima of neighbouring half-blocks of every
-//! input channel (samples below N - H) differ by at most [`INPUT_RANGE`] (half-blocks below f
-//! of the channel's peak skipped). A monotone input therefore varies by at most INPUT_RANGE^2
-//! = D inside a block (a non-monotone one is not bounded by this rule: there the bound above
-//! is a model, checked by the tests), and an input that starts from zero (a ramp, a sine) or has
-//! zero runs keeps long blocks: its small samples are its start, not a growth. Where the rule
-//! would give a block below [`DIRECT_BELOW`] because of the input's first samples (a signal
-//! that crosses zero early while it grows), the samples t < T0 (T0 = 8, 16, 32, ..., at most
-//! half the tail) are convolved with the tail lags directly (T0 N products) and the rule is
-//! applied to the rest; a column for which even that fails is summed directly (N^2 / 2
-//! products; the long-horizon tests do not show one). The choice depends on the column alone,
-//! so batch independence holds.
+//! the longest power of two at most B for which the envelope X of every input channel (samples
+//! below N - H) varies by at most D_x = [`INPUT_RANGE`] inside every block. X is formed like H':
+//! X_t = max(min(max_{t' <= t} |x_t'|, max_{t' >= t} |x_t'|), f max_t |x_t|), so oscillation,
+//! zero crossings and interior zero runs do not count, growth and decay do, and it is held
+//! constant before the first and after the last sample above the floor (an input that starts
+//! from exact zeros or ends in them keeps long blocks). Every block is checked, the first one
+//! included: an input that grows by orders of magnitude inside the first block (a trial input
+//! of a diverging iteration, small at the start of the horizon and large at its end) would
+//! otherwise put the uniform error of a long transform, eps ||h|| ||x||, on the small early
+//! outputs, and a diverging iteration amplifies those errors from trial to trial faster than
+//! the signal itself grows. (An earlier rule compared only the maxima of neighbouring
+//! half-blocks, which leaves the first half-block unbounded: the random case seed =
+//! 8086356526718208024 of the property test, lead 2 P-type, K2 = 0, N = 37, the input growing
+//! from 0.4 to 1e4 over the 35 tail samples by trial 5, ran H = 2 as one block of 64 and
+//! reached 1.7e-9 against the dense kernel by trial 16; now 6.7e-15.) Since a signal that starts
+//! near zero (a sine, a ramp) or crosses zero early while it grows would otherwise get short
+//! blocks from its first samples, the samples t < T0 may be convolved with the tail lags
+//! directly (T0 N products) and the rule applied to the rest (samples below T0 taken as zero):
+//! of T0 = 0, 8, 16, 32, ..., at most half the tail, with a block of at least [`DIRECT_BELOW`],
+//! the one of least estimated cost (direct products, transforms, spectral products); a column
+//! for which none is admissible is summed directly (N^2 / 2 products; the long-horizon tests do
+//! not show one). The choice depends on the column alone, so batch independence holds.
 //!
 //! The tests check the result, not only the model: the property test and the fixed seeds of
 //! `tests/kernels.rs` compare with the dense kernel on every trial (1e-9 relative) with the
@@ -85,8 +95,8 @@ pub(super) const NAME: &str = "fft";
 
 /// D of the module docs: the largest variation of a Markov sequence's envelope inside a block.
 pub const BLOCK_RANGE: f64 = 16.0;
-/// The largest ratio of neighbouring half-block maxima of an input inside the tail.
-pub const INPUT_RANGE: f64 = 4.0;
+/// D_x of the module docs: the largest variation of an input's envelope inside a tail block.
+pub const INPUT_RANGE: f64 = 16.0;
 /// f of the module docs: the envelope's floor relative to the sequence's largest |h_j|.
 pub const ENVELOPE_FLOOR: f64 = 1e-24;
 
@@ -285,18 +295,31 @@ impl FftConvolution {
                 };
             }
             // The column's block length: also the inputs' envelopes (samples i < N - H) vary by
-            // at most BLOCK_RANGE inside a block.
-            // The column's block length: also the inputs' samples i < N - H vary slowly
-            // ([`slow_variation`]). An input start that does not (t < T0, T0 = 0, 8, 16, ... at
-            // most half the tail) is convolved with the tail lags directly instead.
-            let mut start = 0;
-            let block = loop {
-                let block = self.input_block(terms, c, start);
-                if block >= self.direct_below || rest == 0 || 2 * start.max(4) > rest {
-                    break block;
+            // at most INPUT_RANGE inside a block ([`admissible`]). The input samples t < T0
+            // (T0 = 0, 8, 16, ... at most half the tail) may be convolved with the tail lags
+            // directly instead, which leaves the envelope of the rest to bound the blocks: of
+            // the T0 with an admissible block, the one of least estimated cost ([`start_cost`]).
+            let (mut start, mut block, mut best) = (0, 0, f64::INFINITY);
+            let mut t0 = 0;
+            if rest > 0 {
+                loop {
+                    let b = self.input_block(terms, c, t0);
+                    if b >= self.direct_below {
+                        let cost = start_cost(n, self.head, t0, b);
+                        if cost < best {
+                            (start, block, best) = (t0, b, cost);
+                        }
+                        if b == self.block {
+                            // Longer starts only add direct products.
+                            break;
+                        }
+                    }
+                    if 2 * t0.max(4) > rest {
+                        break;
+                    }
+                    t0 = (2 * t0).max(8);
                 }
-                start = (2 * start).max(8);
-            };
+            }
             if rest == 0 || block < self.direct_below {
                 self.columns[0] += 1;
                 self.apply_direct(terms, n, c, out.as_mut());
@@ -314,8 +337,9 @@ impl FftConvolution {
         }
     }
 
-    /// The longest power of two at most B for which every input channel of column `c`, samples
-    /// below `start` zeroed, varies slowly over its samples i < N - H.
+    /// The longest power of two at most B for which the envelope of every input channel of
+    /// column `c`, samples below `start` zeroed, varies by at most [`INPUT_RANGE`] inside every
+    /// block of its samples i < N - H ([`admissible`]).
     fn input_block(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
@@ -336,7 +360,7 @@ impl FftConvolution {
                 }
                 let mag = &self.xcol[..rest];
                 let peak = mag.iter().fold(0.0_f64, |a, &b| a.max(b));
-                block = admissible(mag, peak, block);
+                block = admissible(mag, peak, block, &mut self.ycol[..rest]);
             }
         }
         block
@@ -536,7 +560,11 @@ fn magnitudes(op: &Operator) -> Vec<Vec<f64>> {
                     (0..n)
                         .map(|j| {
                             let v = seq[(j * m + a, k)].abs();
-                            if v.is_finite() { v } else { f64::MAX }
+                            if v.is_finite() {
+                                v
+                            } else {
+                                f64::MAX
+                            }
                         })
                         .collect(),
                 );
@@ -574,6 +602,14 @@ fn cost(n: usize, head: usize, block: usize) -> f64 {
     2.0 * hf * (nf - hf / 2.0) + transforms + 4.0 * k * k * bf
 }
 
+/// Estimated flops per channel pair of a column's tail: the input samples t < `start` against
+/// the tail lags directly, the rest by blocks of `block` samples (the module docs).
+fn start_cost(n: usize, head: usize, start: usize, block: usize) -> f64 {
+    let (rest, bf) = ((n - head) as f64, block as f64);
+    let k = (rest / bf).ceil();
+    2.0 * start as f64 * rest + 20.0 * k * bf * (2.0 * bf).log2() + 4.0 * k * k * bf
+}
+
 /// The tail envelope H'_l (l < N - H) of the module docs of |h| = `mag` after `head` lags.
 fn envelope(mag: &[f64], head: usize, env: &mut [f64]) {
     let peak = mag.iter().fold(0.0_f64, |a, &b| a.max(b));
@@ -593,44 +629,54 @@ fn envelope(mag: &[f64], head: usize, env: &mut [f64]) {
 
 /// Whether `env` varies by at most [`BLOCK_RANGE`] inside every block of `block` samples.
 fn within_range(env: &[f64], block: usize) -> bool {
+    within(env, block, BLOCK_RANGE)
+}
+
+/// Whether `env` varies by at most a factor `range` inside every block of `block` samples.
+fn within(env: &[f64], block: usize, range: f64) -> bool {
     env.chunks(block).all(|c| {
         let (lo, hi) = c.iter().fold((f64::INFINITY, 0.0_f64), |(lo, hi), &v| {
             (lo.min(v), hi.max(v))
         });
-        hi <= lo * BLOCK_RANGE || hi == 0.0
+        hi <= lo * range || hi == 0.0
     })
 }
 
-/// Whether `mag` (magnitudes) varies slowly at the scale of blocks of `block` samples: the
-/// maxima of consecutive half-blocks differ by at most a factor [`BLOCK_RANGE`], half-blocks
-/// whose maximum is at most [`ENVELOPE_FLOOR`] times `peak` skipped (zero runs, a finite
-/// sequence's end, a start from zero, values far below the peak).
-fn slow_variation(mag: &[f64], peak: f64, block: usize) -> bool {
-    let sub = block / 2;
-    if sub == 0 {
-        return true;
-    }
+/// The envelope X_t of an input's magnitudes `mag` (the module docs): running maxima from
+/// both sides, min(max_{t' <= t} |x_t'|, max_{t' >= t} |x_t'|), floored at [`ENVELOPE_FLOOR`]
+/// times `peak`, between the first and the last sample above that floor; before the first and
+/// after the last such sample it is held at its value there (a start from zero, samples zeroed
+/// below T0, a finite signal's end: no growth or decay). All zero if no sample is above it.
+fn input_envelope(mag: &[f64], peak: f64, env: &mut [f64]) {
     let floor = peak * ENVELOPE_FLOOR;
-    let mut prev: Option<f64> = None;
-    for run in mag.chunks(sub) {
-        let hi = run.iter().fold(0.0_f64, |a, &b| a.max(b));
-        if hi <= floor {
-            continue;
-        }
-        if let Some(p) = prev {
-            if hi > INPUT_RANGE * p || p > INPUT_RANGE * hi {
-                return false;
-            }
-        }
-        prev = Some(hi);
+    let (Some(first), Some(last)) = (
+        mag.iter().position(|&v| v > floor),
+        mag.iter().rposition(|&v| v > floor),
+    ) else {
+        env.fill(0.0);
+        return;
+    };
+    let mut run = 0.0_f64;
+    for (e, &v) in env[first..=last].iter_mut().zip(&mag[first..=last]).rev() {
+        run = run.max(v);
+        *e = run;
     }
-    true
+    let mut run = 0.0_f64;
+    for (e, &v) in env[first..=last].iter_mut().zip(&mag[first..=last]) {
+        run = run.max(v);
+        *e = e.min(run).max(floor);
+    }
+    let (lo, hi) = (env[first], env[last]);
+    env[..first].fill(lo);
+    env[last + 1..].fill(hi);
 }
 
-/// The longest power of two at most `block` for which `mag` varies slowly
-/// ([`slow_variation`], floor relative to `peak`).
-fn admissible(mag: &[f64], peak: f64, mut block: usize) -> usize {
-    while block > 1 && !slow_variation(mag, peak, block) {
+/// The longest power of two at most `block` for which the envelope of `mag`
+/// ([`input_envelope`], floor relative to `peak`; `env` is scratch of `mag`'s length) varies by
+/// at most [`INPUT_RANGE`] inside every block.
+fn admissible(mag: &[f64], peak: f64, mut block: usize, env: &mut [f64]) -> usize {
+    input_envelope(mag, peak, env);
+    while block > 1 && !within(env, block, INPUT_RANGE) {
         block /= 2;
     }
     block
