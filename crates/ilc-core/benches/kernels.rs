@@ -64,15 +64,16 @@ fn bench(c: &mut Criterion) {
 }
 
 /// The lane kernel on 2 threads (the machine's cores), as the engine runs it: each thread owns
-/// a kernel and half of 512 jobs and runs 20 trials per iteration (so thread start-up is a small
-/// part of an iteration). "elem/s" is trials per second over both threads, N = 201, n = 2.
+/// a kernel and one batch of 64 jobs (the engine's default batch) and runs 50 trials per
+/// iteration (so thread start-up is a small part of an iteration). "elem/s" is trials per second
+/// over both threads, N = 201, n = 2.
 fn two_threads(c: &mut Criterion) {
     let mut group = c.benchmark_group("closed_loop_trial_2threads");
     group
         .warm_up_time(Duration::from_millis(300))
         .measurement_time(Duration::from_millis(1500))
         .sample_size(10);
-    let (n, jobs, trials) = (201usize, 512usize, 20usize);
+    let (n, jobs, trials) = (201usize, 128usize, 50usize);
     let plant = e3(n);
     let k2 = Mat::from_fn(1, 1, |_, _| 0.1);
     let op = Operator::new_structured(&plant, n, Lead::Auto, &k2).unwrap();
@@ -85,7 +86,7 @@ fn two_threads(c: &mut Criterion) {
         Kernel::StateSpace.instantiate(&op),
     ];
     group.throughput(Throughput::Elements((jobs * trials) as u64));
-    group.bench_function(BenchmarkId::new("state-space/jobs512", n), |b| {
+    group.bench_function(BenchmarkId::new("state-space/jobs2x64", n), |b| {
         b.iter(|| {
             std::thread::scope(|s| {
                 for (k, e) in kernels.iter_mut().zip(outs.iter_mut()) {

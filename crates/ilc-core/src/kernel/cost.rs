@@ -18,9 +18,9 @@ use super::Kernel;
 /// Sustained GEMM throughput of the dense kernel (flops per ns, one thread).
 pub const DENSE_FLOPS_PER_NS: f64 = 32.0;
 /// Throughput of the state-space lane recursion (flops per ns, one thread).
-pub const STATE_SPACE_FLOPS_PER_NS: f64 = 3.0;
+pub const STATE_SPACE_FLOPS_PER_NS: f64 = 12.0;
 /// Throughput of the FFT kernel (flops per ns, one thread).
-pub const FFT_FLOPS_PER_NS: f64 = 16.0;
+pub const FFT_FLOPS_PER_NS: f64 = 8.0;
 /// Largest memory of the lifted matrices (G and [T | -S]) for which the dense kernel is a candidate.
 pub const DENSE_MEMORY_LIMIT: usize = 256 << 20;
 
