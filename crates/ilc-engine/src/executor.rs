@@ -31,9 +31,10 @@ pub struct EngineOptions {
     pub chunk_jobs: usize,
     /// Memory cap of the operator cache in bytes.
     pub operator_cache_bytes: usize,
-    /// A chunk also ends once its estimated work (multiply-adds of dense trials, see
-    /// [`job_work`]) reaches this, so results (and commits, and a stop request) arrive every
-    /// second or so even when jobs are long.
+    /// A chunk also ends once its estimated work (nanoseconds on the kernel the cost model
+    /// picks, see [`job_work`]) reaches this times the thread count, so results (and commits,
+    /// and a stop request) arrive several times a second even when jobs are long, and short
+    /// jobs still come in chunks big enough to keep every thread busy. Chunking changes no result.
     pub chunk_work: f64,
 }
 
@@ -44,7 +45,7 @@ impl Default for EngineOptions {
             batch_jobs: 64,
             chunk_jobs: 4096,
             operator_cache_bytes: 512 << 20,
-            chunk_work: 1e9,
+            chunk_work: 2.5e8,
         }
     }
 }
@@ -178,6 +179,7 @@ impl<'s> Executor<'s> {
             let producer = scope.spawn(move || {
                 let mut jobs = jobs;
                 let mut skipped = 0u64;
+                let budget = self.options.chunk_work * self.options.threads.max(1) as f64;
                 loop {
                     if stop.load(Ordering::SeqCst) {
                         return (skipped, true);
@@ -189,10 +191,9 @@ impl<'s> Executor<'s> {
                             skipped += 1;
                             continue;
                         }
-                        work += job_work(&job);
+                        work += job_work(&job, self.study.kernel);
                         chunk.push(job);
-                        if chunk.len() == self.options.chunk_jobs || work >= self.options.chunk_work
-                        {
+                        if chunk.len() == self.options.chunk_jobs || work >= budget {
                             break;
                         }
                     }
@@ -451,13 +452,37 @@ fn failed(job: Job, termination: Termination, message: String) -> JobResult {
     }
 }
 
-/// Upper estimate of a job's work in multiply-adds: every trial a dense lifted product,
-/// (N m) x (N r + N m). Used only to size chunks; it changes no result.
-pub fn job_work(job: &Job) -> f64 {
+/// Per-job cost besides the trials (bounds, spectral radius, the result row), in ns, and the
+/// runner's per-trial bookkeeping per output sample (learning update, norms, stop rules):
+/// measured on bench-e3 on the development machine (about 20 µs and 7 ns).
+const JOB_OVERHEAD_NS: f64 = 20_000.0;
+const BOOKKEEPING_NS_PER_SAMPLE: f64 = 8.0;
+
+/// Upper estimate of a job's work in nanoseconds of one thread: every trial at the cost
+/// model's estimate for the kernel that will run ([`ilc_core::KernelCost`]), plus the per-job
+/// overhead. Used only to size chunks; it changes no result.
+pub fn job_work(job: &Job, kernel: Kernel) -> f64 {
     let ss = job.plant.model.state_space();
-    let n = job.sampling.n_samples as f64;
-    let (m, r) = (ss.outputs() as f64, ss.inputs() as f64);
-    job.run.max_trials as f64 * (n * m) * (n * r + n * m)
+    let n = job.sampling.n_samples;
+    let (m, r) = (ss.outputs(), ss.inputs());
+    let cost = ilc_core::KernelCost::estimate(n, Some(ss.states()), m, r);
+    let per_trial = match kernel {
+        Kernel::Dense => cost.dense,
+        Kernel::StateSpace => cost.state_space.unwrap_or(cost.dense),
+        Kernel::Fft => cost.fft,
+        Kernel::Auto => {
+            let fastest = cost.fft.min(cost.dense);
+            cost.state_space.map_or(fastest, |s| s.min(fastest))
+        }
+    };
+    // A dense kernel beyond its memory limit is never run: price it as the FFT.
+    let per_trial = if per_trial.is_finite() {
+        per_trial
+    } else {
+        cost.fft
+    };
+    let bookkeeping = BOOKKEEPING_NS_PER_SAMPLE * (n * m) as f64;
+    job.run.max_trials as f64 * (per_trial + bookkeeping) + JOB_OVERHEAD_NS
 }
 
 /// Whether a study records anything beyond the summary row.
