@@ -19,6 +19,12 @@ export ILC_PYTHON="$root/.venv/bin/python"
 echo "== NumPy baseline self-check (benches/baseline_numpy.py against its own time-domain recursion)"
 "$ILC_PYTHON" benches/baseline_numpy.py --self-check --jobs-slice 200 --no-write
 
+# Property tests draw their cases from this seed, so a run of the suite is reproducible (CI included); saved
+# regressions (*.proptest-regressions) replay first. Another seed explores other cases:
+#   PROPTEST_RNG_SEED=$RANDOM bash scripts/test-all.sh      (plain `cargo test` draws a fresh seed every run)
+export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-20261214}"
+echo "== property-test seed: PROPTEST_RNG_SEED=$PROPTEST_RNG_SEED"
+
 echo "== doc tests"
 cargo test --workspace --doc --quiet
 
