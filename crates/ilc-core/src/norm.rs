@@ -87,12 +87,8 @@ impl Norm {
                 } else {
                     sum4_slice(a, |x| x * x)
                 };
-                if direct.is_finite() && direct > 1e-280 {
-                    if p == 1.0 {
-                        direct * dt
-                    } else {
-                        (direct * dt).sqrt()
-                    }
+                if direct.is_finite() && direct > LP_DIRECT_FLOOR {
+                    lp_root(direct, dt, p)
                 } else {
                     self.eval_iter(a.iter().copied(), dt)
                 }
@@ -225,6 +221,21 @@ fn pow_p(x: f64, p: f64, ip: Option<i32>, half: bool) -> f64 {
     }
 }
 
+/// Below this a direct sum of a_i^p may have lost digits to underflow: rescale by the maximum.
+const LP_DIRECT_FLOOR: f64 = 1e-280;
+
+/// (direct dt)^(1/p) for a direct sum `direct` of a_i^p (sqrt for p = 2, no root for p = 1).
+#[inline]
+fn lp_root(direct: f64, dt: f64, p: f64) -> f64 {
+    if p == 1.0 {
+        direct * dt
+    } else if p == 2.0 {
+        (direct * dt).sqrt()
+    } else {
+        (direct * dt).powf(1.0 / p)
+    }
+}
+
 /// (sum a_i^p dt)^(1/p): summed directly, and again scaled by M = max a_i only when the
 /// direct sum overflows or underflows.
 fn lp_of<I: Iterator<Item = f64> + Clone>(a: I, dt: f64, p: f64) -> f64 {
@@ -246,14 +257,9 @@ fn lp_of<I: Iterator<Item = f64> + Clone>(a: I, dt: f64, p: f64) -> f64 {
     if direct.is_nan() {
         return direct;
     }
-    if direct.is_finite() && (direct > 1e-280 || direct == 0.0 && max_of(a.clone()) == 0.0) {
-        return if p == 1.0 {
-            direct * dt
-        } else if p == 2.0 {
-            (direct * dt).sqrt()
-        } else {
-            (direct * dt).powf(1.0 / p)
-        };
+    if direct.is_finite() && (direct > LP_DIRECT_FLOOR || direct == 0.0 && max_of(a.clone()) == 0.0)
+    {
+        return lp_root(direct, dt, p);
     }
     let big = max_of(a.clone());
     if !big.is_finite() || big == 0.0 {

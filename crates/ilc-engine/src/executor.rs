@@ -11,8 +11,7 @@ use std::time::Instant;
 
 use faer::{Mat, Par};
 use ilc_core::{
-    choose_kernel, run_batch_with_kernel, JobInput, JobOutcome, NormalisedLaw, Operator,
-    Termination,
+    run_batch_with_kernel, JobInput, JobOutcome, KernelCost, NormalisedLaw, Operator, Termination,
 };
 use ilc_study::{Job, Kernel, Record, Study};
 use rayon::prelude::*;
@@ -420,16 +419,17 @@ pub fn kernel_for(
     plant: &ilc_core::DiscretePlant,
     n_samples: usize,
 ) -> ilc_core::Kernel {
+    let (n, m, r) = (plant.n_states(), plant.n_outputs(), plant.n_inputs());
+    choose(kernel, &KernelCost::estimate(n_samples, Some(n), m, r))
+}
+
+/// The study's kernel setting resolved against the cost model's estimates.
+fn choose(kernel: Kernel, cost: &KernelCost) -> ilc_core::Kernel {
     match kernel {
         Kernel::Dense => ilc_core::Kernel::DenseLifted,
         Kernel::StateSpace => ilc_core::Kernel::StateSpace,
         Kernel::Fft => ilc_core::Kernel::Fft,
-        Kernel::Auto => choose_kernel(
-            n_samples,
-            Some(plant.n_states()),
-            plant.n_outputs(),
-            plant.n_inputs(),
-        ),
+        Kernel::Auto => cost.cheapest(),
     }
 }
 
@@ -459,21 +459,17 @@ const JOB_OVERHEAD_NS: f64 = 20_000.0;
 const BOOKKEEPING_NS_PER_SAMPLE: f64 = 8.0;
 
 /// Upper estimate of a job's work in nanoseconds of one thread: every trial at the cost
-/// model's estimate for the kernel that will run ([`ilc_core::KernelCost`]), plus the per-job
+/// model's estimate for the kernel that will run ([`KernelCost`]), plus the per-job
 /// overhead. Used only to size chunks; it changes no result.
 pub fn job_work(job: &Job, kernel: Kernel) -> f64 {
     let ss = job.plant.model.state_space();
     let n = job.sampling.n_samples;
     let (m, r) = (ss.outputs(), ss.inputs());
-    let cost = ilc_core::KernelCost::estimate(n, Some(ss.states()), m, r);
-    let per_trial = match kernel {
-        Kernel::Dense => cost.dense,
-        Kernel::StateSpace => cost.state_space.unwrap_or(cost.dense),
-        Kernel::Fft => cost.fft,
-        Kernel::Auto => {
-            let fastest = cost.fft.min(cost.dense);
-            cost.state_space.map_or(fastest, |s| s.min(fastest))
-        }
+    let cost = KernelCost::estimate(n, Some(ss.states()), m, r);
+    let per_trial = match choose(kernel, &cost) {
+        ilc_core::Kernel::DenseLifted => cost.dense,
+        ilc_core::Kernel::StateSpace => cost.state_space.unwrap_or(cost.dense),
+        ilc_core::Kernel::Fft => cost.fft,
     };
     // A dense kernel beyond its memory limit is never run: price it as the FFT.
     let per_trial = if per_trial.is_finite() {

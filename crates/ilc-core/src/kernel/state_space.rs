@@ -171,27 +171,35 @@ impl<const W: usize> Workspace<W> {
     }
 }
 
-/// Columns `c0..c0 + width` (`width <= W`) as one block of `W` lanes: transpose in, recur,
-/// transpose out. Compiled once per instruction set (see [`block`]).
+/// The arguments of one pass that stay the same for every block of it.
+#[derive(Clone, Copy)]
+struct Pass<'a> {
+    mode: Mode,
+    /// Inputs w (N r x J), absent = zero.
+    w: Option<MatRef<'a, f64>>,
+    /// References r (N m x J), absent = zero.
+    r: Option<MatRef<'a, f64>>,
+    /// Added to the result when given.
+    base: Option<MatRef<'a, f64>>,
+}
+
+/// Columns `c0..c0 + width` (`width <= W`) of a pass as one block of `W` lanes: transpose in,
+/// recur, transpose out. Compiled once per instruction set (see [`block`]).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn block_body<const W: usize>(
     k: &Coefficients,
     ws: &mut Workspace<W>,
-    mode: Mode,
-    w: Option<MatRef<'_, f64>>,
-    r: Option<MatRef<'_, f64>>,
-    base: Option<MatRef<'_, f64>>,
+    pass: Pass<'_>,
     out: MatMut<'_, f64>,
     c0: usize,
     width: usize,
 ) {
     let n_samples = out.nrows() / k.m;
     ws.reserve(k, n_samples);
-    if let Some(w) = w {
+    if let Some(w) = pass.w {
         gather(w, c0, width, &mut ws.w);
     }
-    if let Some(r) = r {
+    if let Some(r) = pass.r {
         gather(r, c0, width, &mut ws.r);
     }
     let lanes = Lanes {
@@ -200,8 +208,9 @@ fn block_body<const W: usize>(
         e: &mut ws.e,
         small: &mut ws.small,
     };
-    recur_shape(k, mode, w.is_some(), r.is_some(), n_samples, lanes);
-    scatter(&ws.e, base, c0, width, out);
+    let (has_w, has_r) = (pass.w.is_some(), pass.r.is_some());
+    recur_shape(k, pass.mode, has_w, has_r, n_samples, lanes);
+    scatter(&ws.e, pass.base, c0, width, out);
 }
 
 /// Generates [`block_body`] compiled with a target feature enabled.
@@ -213,19 +222,15 @@ macro_rules! block_with_feature {
         /// The CPU must support the feature (checked by [`Isa::detect`]).
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $feature)]
-        #[allow(clippy::too_many_arguments)]
         unsafe fn $name<const W: usize>(
             k: &Coefficients,
             ws: &mut Workspace<W>,
-            mode: Mode,
-            w: Option<MatRef<'_, f64>>,
-            r: Option<MatRef<'_, f64>>,
-            base: Option<MatRef<'_, f64>>,
+            pass: Pass<'_>,
             out: MatMut<'_, f64>,
             c0: usize,
             width: usize,
         ) {
-            block_body(k, ws, mode, w, r, base, out, c0, width)
+            block_body(k, ws, pass, out, c0, width)
         }
     };
 }
@@ -234,27 +239,23 @@ block_with_feature!(block_avx2, "avx2");
 block_with_feature!(block_avx512, "avx512f");
 
 /// [`block_body`] on the widest instruction set the CPU has.
-#[allow(clippy::too_many_arguments)]
 fn block<const W: usize>(
     k: &Coefficients,
     isa: Isa,
     ws: &mut Workspace<W>,
-    mode: Mode,
-    w: Option<MatRef<'_, f64>>,
-    r: Option<MatRef<'_, f64>>,
-    base: Option<MatRef<'_, f64>>,
+    pass: Pass<'_>,
     out: MatMut<'_, f64>,
     c0: usize,
     width: usize,
 ) {
     match isa {
-        Isa::Baseline => block_body(k, ws, mode, w, r, base, out, c0, width),
+        Isa::Baseline => block_body(k, ws, pass, out, c0, width),
         // SAFETY: `Isa::detect` saw the feature on this CPU.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { block_avx2(k, ws, mode, w, r, base, out, c0, width) },
+        Isa::Avx2 => unsafe { block_avx2(k, ws, pass, out, c0, width) },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { block_avx512(k, ws, mode, w, r, base, out, c0, width) },
+        Isa::Avx512 => unsafe { block_avx512(k, ws, pass, out, c0, width) },
     }
 }
 
@@ -585,17 +586,16 @@ impl StateSpaceLanes {
         mut out: MatMut<'_, f64>,
     ) {
         let (k, isa) = (&self.k, self.isa);
+        let pass = Pass { mode, w, r, base };
         let j = out.ncols();
         let mut c0 = 0;
         while j - c0 >= LANES {
-            let o = out.as_mut();
-            block(k, isa, &mut self.full, mode, w, r, base, o, c0, LANES);
+            block(k, isa, &mut self.full, pass, out.as_mut(), c0, LANES);
             c0 += LANES;
         }
         while c0 < j {
             let width = TAIL_LANES.min(j - c0);
-            let o = out.as_mut();
-            block(k, isa, &mut self.tail, mode, w, r, base, o, c0, width);
+            block(k, isa, &mut self.tail, pass, out.as_mut(), c0, width);
             c0 += width;
         }
     }
