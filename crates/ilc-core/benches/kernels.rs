@@ -103,5 +103,75 @@ fn two_threads(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench, two_threads);
+/// Whole jobs through the runner (learning input, trial, norms, bookkeeping), E3, fast law,
+/// N = 201, 50 trials, curves in L1, L2 and sup: the state-space kernel on the runner's lane path
+/// and on the job-major path ([`PassesOnly`]), on one thread and on 2 threads (64 jobs per
+/// thread and call, as the engine batches them). "elem/s" is trials per second.
+fn runner(c: &mut Criterion) {
+    let mut group = c.benchmark_group("runner_trials");
+    group
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_millis(1500))
+        .sample_size(10);
+    let (n, jobs, trials) = (201usize, 64usize, 50usize);
+    let plant = e3(n);
+    let law = |j: usize| {
+        let gains = Gains {
+            lp1: Gain::Scalar(0.6 * j as f64 / jobs as f64),
+            ld1: Gain::Scalar(0.1),
+            lp2: Gain::Scalar(0.2),
+            ld2: Gain::Scalar(0.1),
+        };
+        Law::Fast.normalise(&gains, 1, 1).unwrap()
+    };
+    let laws: Vec<NormalisedLaw> = (0..jobs).map(law).collect();
+    let op = Operator::new_structured(&plant, n, Lead::Auto, &laws[0].k2).unwrap();
+    let yd = Mat::from_fn(n, 1, |i, _| (5.0 * i as f64 * 0.01).sin());
+    let settings = RunSettings {
+        max_trials: trials,
+        stop_at_tolerance: false,
+        continuous_integrals: false,
+        ..RunSettings::default()
+    };
+    let inputs: Vec<JobInput<'_>> = laws
+        .iter()
+        .map(|law| JobInput {
+            reference: yd.as_ref(),
+            initial_input: None,
+            x0: None,
+            law,
+            settings: &settings,
+            seed: 1,
+        })
+        .collect();
+    let run = |lanes: bool| {
+        if lanes {
+            let mut k = StateSpaceLanes::new(&op);
+            run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
+        } else {
+            let mut k = PassesOnly(StateSpaceLanes::new(&op));
+            run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
+        }
+    };
+    for (name, lanes) in [("lane-path", true), ("job-major", false)] {
+        group.throughput(Throughput::Elements((jobs * trials) as u64));
+        group.bench_function(BenchmarkId::new(format!("{name}/1thread"), n), |b| {
+            b.iter(|| run(lanes))
+        });
+        group.throughput(Throughput::Elements((2 * jobs * trials) as u64));
+        group.bench_function(BenchmarkId::new(format!("{name}/2threads"), n), |b| {
+            b.iter(|| {
+                std::thread::scope(|s| {
+                    let run = &run;
+                    let a = s.spawn(move || run(lanes));
+                    let b = s.spawn(move || run(lanes));
+                    (a.join().unwrap(), b.join().unwrap())
+                })
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench, two_threads, runner);
 criterion_main!(benches);

@@ -18,7 +18,8 @@ mod state_space;
 
 pub use cost::{choose_kernel, KernelCost};
 pub use fft::FftConvolution;
-pub use state_space::{StateSpaceLanes, LANES};
+pub(crate) use state_space::{LaneBlock, LaneLaw};
+pub use state_space::{StateSpaceLanes, LANES, TAIL_LANES};
 
 use crate::operator::Operator;
 use faer::linalg::matmul::matmul;
@@ -62,6 +63,61 @@ pub trait TrialKernel {
         e: MatMut<'_, f64>,
         par: Par,
     );
+
+    /// The state-space lane kernel behind this kernel, if it is one. The runner then keeps
+    /// deterministic jobs in lanes for all their trials, which gives the same bits as the
+    /// passes above with less work.
+    fn lanes(&self) -> Option<&StateSpaceLanes> {
+        None
+    }
+}
+
+/// A kernel used only through its trial passes: the runner never takes the lane path with it
+/// (`lanes` is `None`), so it runs the job-major path. For comparisons of the two paths (tests,
+/// benchmarks); the results are the same bits.
+#[derive(Debug, Clone)]
+pub struct PassesOnly<K>(pub K);
+
+impl<K: TrialKernel> TrialKernel for PassesOnly<K> {
+    fn name(&self) -> &'static str {
+        self.0.name()
+    }
+
+    fn open_loop(
+        &mut self,
+        op: &Operator,
+        u: MatRef<'_, f64>,
+        r: MatRef<'_, f64>,
+        e: MatMut<'_, f64>,
+        par: Par,
+    ) {
+        self.0.open_loop(op, u, r, e, par)
+    }
+
+    fn apply_s(&mut self, op: &Operator, r: MatRef<'_, f64>, out: MatMut<'_, f64>, par: Par) {
+        self.0.apply_s(op, r, out, par)
+    }
+
+    fn closed_loop(
+        &mut self,
+        op: &Operator,
+        w: MatRef<'_, f64>,
+        sr: MatRef<'_, f64>,
+        e: MatMut<'_, f64>,
+        par: Par,
+    ) {
+        self.0.closed_loop(op, w, sr, e, par)
+    }
+
+    fn closed_loop_stacked(
+        &mut self,
+        op: &Operator,
+        wr: MatRef<'_, f64>,
+        e: MatMut<'_, f64>,
+        par: Par,
+    ) {
+        self.0.closed_loop_stacked(op, wr, e, par)
+    }
 }
 
 /// The built-in kernels.

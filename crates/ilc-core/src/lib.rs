@@ -85,7 +85,8 @@ pub use bounds::{quadratic_roots, spectral_radius, Bounds};
 pub use error::CoreError;
 pub use expm::{expm, zoh};
 pub use kernel::{
-    choose_kernel, DenseLifted, FftConvolution, Kernel, KernelCost, StateSpaceLanes, TrialKernel,
+    choose_kernel, DenseLifted, FftConvolution, Kernel, KernelCost, PassesOnly, StateSpaceLanes,
+    TrialKernel,
 };
 pub use law::{E0Convention, Gain, Gains, Law, NormalisedLaw};
 pub use markov::{free_response, lifted_plant, markov_parameters, relative_degree};

@@ -222,11 +222,11 @@ fn pow_p(x: f64, p: f64, ip: Option<i32>, half: bool) -> f64 {
 }
 
 /// Below this a direct sum of a_i^p may have lost digits to underflow: rescale by the maximum.
-const LP_DIRECT_FLOOR: f64 = 1e-280;
+pub(crate) const LP_DIRECT_FLOOR: f64 = 1e-280;
 
 /// (direct dt)^(1/p) for a direct sum `direct` of a_i^p (sqrt for p = 2, no root for p = 1).
 #[inline]
-fn lp_root(direct: f64, dt: f64, p: f64) -> f64 {
+pub(crate) fn lp_root(direct: f64, dt: f64, p: f64) -> f64 {
     if p == 1.0 {
         direct * dt
     } else if p == 2.0 {

@@ -21,6 +21,8 @@ use crate::operator::Operator;
 use crate::rng::Gaussian;
 use faer::{Mat, MatRef, Par};
 
+mod lanes;
+
 /// Random perturbations of a job (all zero: deterministic).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Perturbation {
@@ -355,7 +357,14 @@ pub fn run_batch_with_kernel(
             continue;
         }
         let members: Vec<&JobInput<'_>> = group.iter().map(|&i| &jobs[i]).collect();
-        let results = Batch::new(op, members, raw, kernel.name()).run(op, kernel, par);
+        let lane_path = match kernel.lanes() {
+            Some(ss) if !raw => lanes::switches(&members).map(|sw| (ss, sw)),
+            _ => None,
+        };
+        let results = match lane_path {
+            Some((ss, sw)) => lanes::run(op, ss, &members, sw, kernel.name()),
+            None => Batch::new(op, members, raw, kernel.name()).run(op, kernel, par),
+        };
         for (i, r) in group.into_iter().zip(results) {
             out[i] = Some(r);
         }
@@ -363,6 +372,22 @@ pub fn run_batch_with_kernel(
     out.into_iter()
         .map(|o| o.expect("every job has an outcome"))
         .collect()
+}
+
+/// The reference term r = yd - O x0 of a job for the initial state `x0` (sample-major, N m values).
+fn reference_term(op: &Operator, job: &JobInput<'_>, x0: &[f64], dst: &mut [f64]) {
+    let (n, m) = (op.n_samples(), op.n_outputs());
+    let free = op.free_response();
+    for i in 0..n {
+        for a in 0..m {
+            let row = i * m + a;
+            let mut v = job.reference[(i, a)];
+            for (k, &x) in x0.iter().enumerate() {
+                v -= free[(row, k)] * x;
+            }
+            dst[row] = v;
+        }
+    }
 }
 
 /// Relative tolerance within which a job's K2 must equal its operator's K2.
@@ -525,7 +550,7 @@ impl<'j, 'a> Batch<'j, 'a> {
     /// Draws this trial's x0 (and noise) for column `c` and writes r = yd - O x0 - v into
     /// rows `offset..offset + N m` of column `c` of `wr` (`to_wr`) or of `e_new`.
     fn fill_reference(&mut self, op: &Operator, c: usize, to_wr: bool) {
-        let (n, m) = (self.n, self.m);
+        let n = self.n;
         let ji = self.col_job[c];
         let job = self.jobs[ji];
         let p = job.settings.perturbation;
@@ -538,22 +563,12 @@ impl<'j, 'a> Batch<'j, 'a> {
                 nominal
             };
         }
-        let free = op.free_response();
         let dst: &mut [f64] = if to_wr {
             &mut self.wr.col_as_slice_mut(c)[n * self.r..]
         } else {
             self.e_new.col_as_slice_mut(c)
         };
-        for i in 0..n {
-            for a in 0..m {
-                let row = i * m + a;
-                let mut v = job.reference[(i, a)];
-                for (k, &x) in self.x0.iter().enumerate() {
-                    v -= free[(row, k)] * x;
-                }
-                dst[row] = v;
-            }
-        }
+        reference_term(op, job, &self.x0, dst);
         if p.noise_sigma > 0.0 {
             let noise = self.noise.col_as_slice_mut(c);
             for (d, v) in dst.iter_mut().zip(noise.iter_mut()) {
@@ -728,7 +743,6 @@ impl<'j, 'a> Batch<'j, 'a> {
     /// stop rules, rotates the error buffers and removes stopped jobs from the batch.
     fn after_trial(&mut self, trial: usize) {
         let (n, m, r, lam, dt) = (self.n, self.m, self.r, self.lam, self.dt);
-        let floor_factor = 8.0 * n as f64 * f64::EPSILON;
         let mut c = 0;
         // Rotate first: e_prev <- e_cur, e_cur <- e_new (the measured errors).
         std::mem::swap(&mut self.e_prev, &mut self.e_cur);
@@ -750,75 +764,10 @@ impl<'j, 'a> Batch<'j, 'a> {
             };
             // Per-sample maxima once; every norm of this trial reads them.
             sample_maxima(etrue, m, &mut self.amax);
-            let amax = &self.amax;
             let ucol = self.u.col_as_slice(c);
             let st = &mut self.states[ji];
-            let out = &mut st.outcome;
-            out.trials_run = trial;
-            for (k, norm) in s.recorded_norms.iter().enumerate() {
-                let v = norm.eval_maxima(amax, dt);
-                out.curves[k].push(v);
-                out.final_norms[k] = v;
-                if v < out.best_norms[k] {
-                    out.best_norms[k] = v;
-                    out.best_trials[k] = trial;
-                }
-            }
-            out.uncontrollable_error_sup = Norm::Sup.eval_maxima(&amax[..lam], dt);
-            let ctrl = &amax[lam..];
-            // Without a lead every sample is controllable: reuse the recorded sup norm.
-            out.controllable_error_sup = match st.sup_idx {
-                Some(k) if lam == 0 => out.curves[k][trial - 1],
-                _ => Norm::Sup.eval_maxima(ctrl, dt),
-            };
-            if lam > 0 && out.uncontrollable_error_sup != 0.0 {
-                out.bound_check_applicable = false;
-            }
-            // Theorem check on the controllable samples.
-            let b = &out.bounds;
-            let (rb, rbp) = (b.rho_bar, b.rho_bar_paper);
-            let (ok, okp) = (
-                b.rho_minus > 0.0 && rb < 1.0,
-                b.rho_minus_paper > 0.0 && rbp < 1.0,
-            );
-            for (check, hist) in out.ratio_checks.iter_mut().zip(st.ratio_hist.iter_mut()) {
-                let v = if lam == 0 {
-                    out.curves[hist.0][trial - 1]
-                } else {
-                    check.norm.eval_maxima(ctrl, dt)
-                };
-                if trial == 1 {
-                    // ||e_0|| := ||e_1|| (for e_0 = 0 the max is ||e_1|| as well).
-                    *hist = (hist.0, v, v, v);
-                    continue;
-                }
-                let den = hist.1.max(hist.2);
-                let floor = floor_factor * hist.3.max(v);
-                if v > floor || den > floor || !v.is_finite() {
-                    let ratio = v / den;
-                    if check.max_ratio.is_nan() || ratio > check.max_ratio {
-                        check.max_ratio = ratio;
-                    }
-                    check.checked += 1;
-                    if ok && (v.is_nan() || v > rb * den * (1.0 + 1e-9) + floor) {
-                        check.violations += 1;
-                    }
-                    if okp && (v.is_nan() || v > rbp * den * (1.0 + 1e-9) + floor) {
-                        check.violations_paper += 1;
-                    }
-                }
-                let seen = if v.is_finite() { hist.3.max(v) } else { hist.3 };
-                *hist = (hist.0, hist.2, v, seen);
-            }
-            out.max_ratio = out
-                .ratio_checks
-                .iter()
-                .map(|c| c.max_ratio)
-                .fold(f64::NAN, f64::max);
-            out.violations = out.ratio_checks.iter().map(|c| c.violations).sum();
-            out.violations_paper = out.ratio_checks.iter().map(|c| c.violations_paper).sum();
             // Requested signals.
-            if let Some(sig) = out.signals.iter_mut().find(|t| t.trial == trial) {
+            if let Some(sig) = st.outcome.signals.iter_mut().find(|t| t.trial == trial) {
                 for i in 0..n {
                     for a in 0..m {
                         let e = etrue[i * m + a];
@@ -830,47 +779,16 @@ impl<'j, 'a> Batch<'j, 'a> {
                     }
                 }
             }
-            // Stop rules: divergence, tolerance, trial budget.
-            let sup = match st.sup_idx {
-                Some(k) => out.curves[k][trial - 1],
-                None => Norm::Sup.eval_maxima(amax, dt),
-            };
             let u_finite = ucol.iter().all(|x| x.is_finite());
-            let mut stop = None;
-            if !sup.is_finite() || !u_finite {
-                stop = Some(Termination::DivergedNonFinite { trial });
-            } else if sup > s.divergence_threshold {
-                stop = Some(Termination::DivergedThreshold { trial });
-            } else {
-                let tol_value = match st.tol_idx {
-                    Some(k) => out.curves[k][trial - 1],
-                    None => s.tolerance_norm.eval_maxima(amax, dt),
-                };
-                if tol_value <= s.tolerance && out.trials_to_tol.is_none() {
-                    out.trials_to_tol = Some(trial);
-                    out.converged = true;
-                    if s.stop_at_tolerance {
-                        stop = Some(Termination::ToleranceReached { trial });
-                    }
-                }
-            }
-            if stop.is_none() && trial >= s.max_trials {
-                stop = Some(Termination::MaxTrials);
-            }
-            match stop {
+            let mut norms = Maxima {
+                amax: &self.amax,
+                lam,
+                dt,
+            };
+            match st.record_trial(s, trial, lam, n, &mut norms, u_finite) {
                 None => c += 1,
                 Some(t) => {
-                    if matches!(
-                        t,
-                        Termination::DivergedNonFinite { .. }
-                            | Termination::DivergedThreshold { .. }
-                    ) {
-                        out.diverged = true;
-                        out.diverged_at = Some(trial);
-                    }
-                    out.termination = t;
-                    // Trials after this one never run: drop their (preallocated) signal buffers.
-                    out.signals.retain(|sig| sig.trial <= trial);
+                    st.finish(t, trial);
                     self.remove_column(c);
                 }
             }
@@ -898,6 +816,166 @@ impl<'j, 'a> Batch<'j, 'a> {
             self.col_job.swap(c, last);
         }
         self.active = last;
+    }
+}
+
+/// Which samples of a trial's error a norm is taken over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Samples {
+    /// All N samples.
+    All,
+    /// The controllable samples i >= lam.
+    Controllable,
+    /// The first lam samples.
+    Uncontrollable,
+}
+
+/// The norms of one trial's (true) error of one job, as the bookkeeping asks for them; the
+/// job-major path evaluates them from per-sample maxima, the lane path from its accumulators.
+pub(crate) trait TrialNorms {
+    /// `norm` of the error over `part`, bit for bit [`Norm::eval_maxima`] of the per-sample
+    /// maxima of those samples.
+    fn eval(&mut self, norm: Norm, part: Samples) -> f64;
+}
+
+/// [`TrialNorms`] from the per-sample maxima of the whole trial.
+struct Maxima<'a> {
+    amax: &'a [f64],
+    lam: usize,
+    dt: f64,
+}
+
+impl TrialNorms for Maxima<'_> {
+    fn eval(&mut self, norm: Norm, part: Samples) -> f64 {
+        let a = match part {
+            Samples::All => self.amax,
+            Samples::Controllable => &self.amax[self.lam..],
+            Samples::Uncontrollable => &self.amax[..self.lam],
+        };
+        norm.eval_maxima(a, self.dt)
+    }
+}
+
+impl JobState {
+    /// Records trial `trial` of the job (curves, final/best norms, the theorem check on the
+    /// controllable samples) and applies the stop rules: divergence, tolerance, trial budget.
+    /// Returns why the job stops after this trial, if it does.
+    pub(crate) fn record_trial(
+        &mut self,
+        s: &RunSettings,
+        trial: usize,
+        lam: usize,
+        n_samples: usize,
+        norms: &mut impl TrialNorms,
+        u_finite: bool,
+    ) -> Option<Termination> {
+        let floor_factor = 8.0 * n_samples as f64 * f64::EPSILON;
+        let st = self;
+        let out = &mut st.outcome;
+        out.trials_run = trial;
+        for (k, norm) in s.recorded_norms.iter().enumerate() {
+            let v = norms.eval(*norm, Samples::All);
+            out.curves[k].push(v);
+            out.final_norms[k] = v;
+            if v < out.best_norms[k] {
+                out.best_norms[k] = v;
+                out.best_trials[k] = trial;
+            }
+        }
+        out.uncontrollable_error_sup = norms.eval(Norm::Sup, Samples::Uncontrollable);
+        // Without a lead every sample is controllable: reuse the recorded sup norm.
+        out.controllable_error_sup = match st.sup_idx {
+            Some(k) if lam == 0 => out.curves[k][trial - 1],
+            _ => norms.eval(Norm::Sup, Samples::Controllable),
+        };
+        if lam > 0 && out.uncontrollable_error_sup != 0.0 {
+            out.bound_check_applicable = false;
+        }
+        // Theorem check on the controllable samples.
+        let b = &out.bounds;
+        let (rb, rbp) = (b.rho_bar, b.rho_bar_paper);
+        let (ok, okp) = (
+            b.rho_minus > 0.0 && rb < 1.0,
+            b.rho_minus_paper > 0.0 && rbp < 1.0,
+        );
+        for (check, hist) in out.ratio_checks.iter_mut().zip(st.ratio_hist.iter_mut()) {
+            let v = if lam == 0 {
+                out.curves[hist.0][trial - 1]
+            } else {
+                norms.eval(check.norm, Samples::Controllable)
+            };
+            if trial == 1 {
+                // ||e_0|| := ||e_1|| (for e_0 = 0 the max is ||e_1|| as well).
+                *hist = (hist.0, v, v, v);
+                continue;
+            }
+            let den = hist.1.max(hist.2);
+            let floor = floor_factor * hist.3.max(v);
+            if v > floor || den > floor || !v.is_finite() {
+                let ratio = v / den;
+                if check.max_ratio.is_nan() || ratio > check.max_ratio {
+                    check.max_ratio = ratio;
+                }
+                check.checked += 1;
+                if ok && (v.is_nan() || v > rb * den * (1.0 + 1e-9) + floor) {
+                    check.violations += 1;
+                }
+                if okp && (v.is_nan() || v > rbp * den * (1.0 + 1e-9) + floor) {
+                    check.violations_paper += 1;
+                }
+            }
+            let seen = if v.is_finite() { hist.3.max(v) } else { hist.3 };
+            *hist = (hist.0, hist.2, v, seen);
+        }
+        out.max_ratio = out
+            .ratio_checks
+            .iter()
+            .map(|c| c.max_ratio)
+            .fold(f64::NAN, f64::max);
+        out.violations = out.ratio_checks.iter().map(|c| c.violations).sum();
+        out.violations_paper = out.ratio_checks.iter().map(|c| c.violations_paper).sum();
+        // Stop rules: divergence, tolerance, trial budget.
+        let sup = match st.sup_idx {
+            Some(k) => out.curves[k][trial - 1],
+            None => norms.eval(Norm::Sup, Samples::All),
+        };
+        let mut stop = None;
+        if !sup.is_finite() || !u_finite {
+            stop = Some(Termination::DivergedNonFinite { trial });
+        } else if sup > s.divergence_threshold {
+            stop = Some(Termination::DivergedThreshold { trial });
+        } else {
+            let tol_value = match st.tol_idx {
+                Some(k) => out.curves[k][trial - 1],
+                None => norms.eval(s.tolerance_norm, Samples::All),
+            };
+            if tol_value <= s.tolerance && out.trials_to_tol.is_none() {
+                out.trials_to_tol = Some(trial);
+                out.converged = true;
+                if s.stop_at_tolerance {
+                    stop = Some(Termination::ToleranceReached { trial });
+                }
+            }
+        }
+        if stop.is_none() && trial >= s.max_trials {
+            stop = Some(Termination::MaxTrials);
+        }
+        stop
+    }
+
+    /// Ends the job after `trial` with termination `t`.
+    pub(crate) fn finish(&mut self, t: Termination, trial: usize) {
+        let out = &mut self.outcome;
+        if matches!(
+            t,
+            Termination::DivergedNonFinite { .. } | Termination::DivergedThreshold { .. }
+        ) {
+            out.diverged = true;
+            out.diverged_at = Some(trial);
+        }
+        out.termination = t;
+        // Trials after this one never run: drop their (preallocated) signal buffers.
+        out.signals.retain(|sig| sig.trial <= trial);
     }
 }
 

@@ -530,3 +530,120 @@ fn fft_kernel_long_horizons_agree_with_state_space() {
         assert!(worst < 1e-9, "{name}: fft vs state-space {worst:e}");
     }
 }
+
+fn scaled(g: &Gain, s: f64) -> Gain {
+    match g {
+        Gain::Scalar(x) => Gain::Scalar(s * x),
+        Gain::Matrix(m) => Gain::Matrix(Mat::from_fn(m.nrows(), m.ncols(), |i, j| s * m[(i, j)])),
+    }
+}
+
+/// Runs a random case's batch of 1-45 deterministic jobs (gains, x0 and initial input varied per
+/// job; settings varied per case: every norm kind incl. Lp(3.5) and lambda, early stops at a
+/// tolerance or a divergence threshold, both e0 conventions) on the lane path and on the
+/// job-major path of the same kernel; every field of every outcome must be identical (compared
+/// by `Debug`, which tells -0 from 0 and prints every f64 exactly, and curves/signals by bits).
+/// Returns the number of jobs compared (0: case skipped).
+fn lane_path_equals_job_major(seed: u64) -> usize {
+    let case = random_case(seed);
+    let mut rng = Rng::new(seed ^ 0x5EED);
+    let (m, r) = (case.plant.n_outputs(), case.plant.n_inputs());
+    let n_jobs = 1 + rng.below(45);
+    let laws: Vec<NormalisedLaw> = (0..n_jobs)
+        .map(|j| {
+            let s = 1.0 + 0.07 * j as f64 - 0.02 * (j % 5) as f64;
+            let gains = Gains {
+                lp1: scaled(&case.gains.lp1, s),
+                ld1: scaled(&case.gains.ld1, 2.0 - s),
+                lp2: case.gains.lp2.clone(),
+                ld2: case.gains.ld2.clone(),
+            };
+            case.law.normalise(&gains, m, r).unwrap()
+        })
+        .collect();
+    let op = match Operator::new_structured(
+        &case.plant,
+        case.n_samples,
+        Lead::Fixed(case.lead),
+        &laws[0].k2,
+    ) {
+        Ok(op) => op,
+        Err(CoreError::SingularFeedthrough { .. }) => return 0,
+        Err(e) => panic!("unexpected error {e}"),
+    };
+    let trials = 8 + rng.below(12);
+    let mut settings = record_all(trials);
+    match seed % 4 {
+        0 => {}
+        1 => {
+            settings.recorded_norms = vec![Norm::Lp(1.0), Norm::Lp(2.0), Norm::Sup];
+            settings.record_signals_trials = vec![1, 3];
+        }
+        2 => {
+            settings.recorded_norms =
+                vec![Norm::Lp(2.0), Norm::Lambda(0.5), Norm::Lp(f64::INFINITY)];
+            settings.e0 = E0Convention::Zero;
+        }
+        _ => {
+            settings.recorded_norms = vec![Norm::Sup, Norm::Lp(1.0)];
+            settings.tolerance_norm = Norm::Lp(2.0);
+            settings.record_signals_trials = vec![2];
+        }
+    }
+    if seed % 3 == 1 {
+        // Early stops: some jobs reach the tolerance or diverge, others run on.
+        settings.stop_at_tolerance = true;
+        settings.tolerance = 0.05 * rng.uniform(0.0, 1.0);
+        settings.divergence_threshold = 10.0;
+    }
+    let x0s: Vec<Vec<f64>> = (0..n_jobs)
+        .map(|j| case.x0.iter().map(|x| x * (0.3 * j as f64 - 1.0)).collect())
+        .collect();
+    let jobs: Vec<JobInput<'_>> = (0..n_jobs)
+        .map(|j| JobInput {
+            reference: case.reference.as_ref(),
+            initial_input: (j % 3 != 0).then(|| case.initial_input.as_ref()),
+            x0: (j % 4 != 1).then(|| &x0s[j][..]),
+            law: &laws[j],
+            settings: &settings,
+            seed: j as u64,
+        })
+        .collect();
+    let lanes = run_with(Kernel::StateSpace, &op, &jobs);
+    let mut job_major = PassesOnly(StateSpaceLanes::new(&op));
+    let reference = run_batch_with_kernel(&op, &jobs, &mut job_major, Par::Seq);
+    for (j, (a, b)) in lanes.iter().zip(&reference).enumerate() {
+        assert_eq!(
+            fingerprint(a),
+            fingerprint(b),
+            "seed {seed}, job {j} of {n_jobs}: curves or signals differ"
+        );
+        assert_eq!(
+            format!("{a:?}"),
+            format!("{b:?}"),
+            "seed {seed}, job {j} of {n_jobs}"
+        );
+    }
+    n_jobs
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+
+    /// The runner's lane path (deterministic jobs kept in SIMD lanes for all trials) gives the
+    /// job-major path's outcomes bit for bit: random SISO/MIMO plants, leads 0-2, all four
+    /// laws, 1-45 jobs (full and tail blocks), every norm kind, early stops.
+    #[test]
+    fn lane_path_is_bit_identical_to_job_major(seed in any::<u64>()) {
+        lane_path_equals_job_major(seed);
+    }
+}
+
+/// The same on fixed seeds, with a count of what was compared (so the test cannot pass by
+/// skipping every case).
+#[test]
+fn lane_path_is_bit_identical_on_fixed_seeds() {
+    let compared: usize = (0..40).map(lane_path_equals_job_major).sum();
+    eprintln!("jobs compared: {compared}");
+    assert!(compared > 300, "only {compared} jobs compared");
+}

@@ -21,6 +21,10 @@
 //! last block is padded with zero lanes, so a job's arithmetic is the same whatever its
 //! neighbours and its position in the batch.
 
+mod lane_trial;
+
+pub(crate) use lane_trial::{LaneBlock, LaneLaw};
+
 use super::TrialKernel;
 use crate::operator::Operator;
 use faer::{MatMut, MatRef, Par};
@@ -105,9 +109,11 @@ struct Coefficients {
     m0_inv: Vec<f64>,
 }
 
-/// Instruction sets the recursion is compiled for, detected once per kernel. Only the vector
-/// width changes: the arithmetic is the same IEEE operations in the same order (Rust never
-/// contracts `a + b * c` into an FMA), so every path gives bit-identical results.
+/// Instruction sets the recursion is compiled for, detected once per kernel (the vector paths
+/// need FMA too). Only the vector width changes: the arithmetic is the same IEEE operations in
+/// the same order (the recursion's multiply-adds are explicit `mul_add`s, correctly rounded on
+/// every path, and Rust never contracts a separate `a + b * c`), so every path gives
+/// bit-identical results.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Isa {
     Baseline,
@@ -121,10 +127,12 @@ impl Isa {
     fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            // The recursion's multiply-adds are fused: both paths need FMA as well.
+            let fma = std::arch::is_x86_feature_detected!("fma");
+            if fma && std::arch::is_x86_feature_detected!("avx512f") {
                 return Isa::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2") {
+            if fma && std::arch::is_x86_feature_detected!("avx2") {
                 return Isa::Avx2;
             }
         }
@@ -235,8 +243,8 @@ macro_rules! block_with_feature {
     };
 }
 
-block_with_feature!(block_avx2, "avx2");
-block_with_feature!(block_avx512, "avx512f");
+block_with_feature!(block_avx2, "avx2,fma");
+block_with_feature!(block_avx512, "avx512f,fma");
 
 /// [`block_body`] on the widest instruction set the CPU has.
 fn block<const W: usize>(
@@ -423,11 +431,21 @@ fn axpy<const W: usize>(acc: &mut [f64; W], g: f64, x: &[f64; W]) {
     }
 }
 
-/// `acc[l] -= g * x[l]` for every lane.
+/// `acc[l] + g * x[l]` rounded once (a fused multiply-add) for every lane: the recursion's
+/// multiply-adds, one instruction and one rounding each on CPUs with FMA (every instruction set
+/// path gives the same bits, fused or not in hardware, since `mul_add` is correctly rounded).
 #[inline(always)]
-fn axmy<const W: usize>(acc: &mut [f64; W], g: f64, x: &[f64; W]) {
+fn fma<const W: usize>(acc: &mut [f64; W], g: f64, x: &[f64; W]) {
     for l in 0..W {
-        acc[l] -= g * x[l];
+        acc[l] = g.mul_add(x[l], acc[l]);
+    }
+}
+
+/// `acc[l] - g * x[l]` rounded once, for every lane.
+#[inline(always)]
+fn fms<const W: usize>(acc: &mut [f64; W], g: f64, x: &[f64; W]) {
+    for l in 0..W {
+        acc[l] = (-g).mul_add(x[l], acc[l]);
     }
 }
 
@@ -437,6 +455,116 @@ struct Lanes<'a, const W: usize> {
     r: &'a [[f64; W]],
     e: &'a mut [[f64; W]],
     small: &'a mut [[f64; W]],
+}
+
+/// The per-sample rows of one lane block's recursion: state, next state, v = r - C x - D w,
+/// the error and the plant input.
+struct StepRows<'a, const W: usize> {
+    x: &'a mut [[f64; W]],
+    x_next: &'a mut [[f64; W]],
+    v: &'a mut [[f64; W]],
+    /// e(i) after [`step`].
+    ev: &'a mut [[f64; W]],
+    u: &'a mut [[f64; W]],
+}
+
+impl<'a, const W: usize> StepRows<'a, W> {
+    /// Splits `small` (at least 2 n + 2 m + r rows) into the step's rows.
+    #[inline(always)]
+    fn split<S: Shape>(sh: S, small: &'a mut [[f64; W]]) -> Self {
+        let (x, rest) = small.split_at_mut(sh.n());
+        let (x_next, rest) = rest.split_at_mut(sh.n());
+        let (v, rest) = rest.split_at_mut(sh.m());
+        let (ev, rest) = rest.split_at_mut(sh.m());
+        let u = &mut rest[..sh.r()];
+        Self {
+            x,
+            x_next,
+            v,
+            ev,
+            u,
+        }
+    }
+}
+
+/// One sample of the recursion for every lane: from w(i) (`wi`, used if `has_w`) and r(i)
+/// (`ri`, used if `has_r`) writes e(i) into `rows.ev` and advances the state `rows.x`.
+/// The one place the closed loop's per-sample arithmetic is written (the kernel's passes and
+/// the runner's fused lane trials both call it).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn step<S: Shape, const W: usize>(
+    sh: S,
+    k: &Coefficients,
+    mode: Mode,
+    has_w: bool,
+    has_r: bool,
+    wi: &[[f64; W]],
+    ri: &[[f64; W]],
+    rows: &mut StepRows<'_, W>,
+) {
+    let zero = [0.0; W];
+    let (n, m, ni) = (sh.n(), sh.m(), sh.r());
+    let (a, b, c, d) = (&k.a[..n * n], &k.b[..n * ni], &k.c[..m * n], &k.d[..m * ni]);
+    let (k2, m0_inv) = (&k.k2[..ni * m], &k.m0_inv[..m * m]);
+    let wi = if has_w { &wi[..ni] } else { &[] };
+    let StepRows {
+        x,
+        x_next,
+        v,
+        ev,
+        u,
+    } = rows;
+    // v = r - C x - D w.
+    for aa in 0..m {
+        let mut acc = if has_r { ri[aa] } else { zero };
+        for s in 0..n {
+            fms(&mut acc, c[aa * n + s], &x[s]);
+        }
+        for (kk, wk) in wi.iter().enumerate() {
+            fms(&mut acc, d[aa * ni + kk], wk);
+        }
+        v[aa] = acc;
+    }
+    match mode {
+        Mode::Open => {
+            ev.copy_from_slice(v);
+            if has_w {
+                u.copy_from_slice(wi);
+            } else {
+                u.fill(zero);
+            }
+        }
+        Mode::Closed => {
+            // e = (I + D K2)^-1 v, u = w + K2 e.
+            for aa in 0..m {
+                let mut acc = zero;
+                for bb in 0..m {
+                    fma(&mut acc, m0_inv[aa * m + bb], &v[bb]);
+                }
+                ev[aa] = acc;
+            }
+            for kk in 0..ni {
+                let mut acc = if has_w { wi[kk] } else { zero };
+                for aa in 0..m {
+                    fma(&mut acc, k2[kk * m + aa], &ev[aa]);
+                }
+                u[kk] = acc;
+            }
+        }
+    }
+    // x <- A x + B u.
+    for s in 0..n {
+        let mut acc = zero;
+        for t in 0..n {
+            fma(&mut acc, a[s * n + t], &x[t]);
+        }
+        for kk in 0..ni {
+            fma(&mut acc, b[s * ni + kk], &u[kk]);
+        }
+        x_next[s] = acc;
+    }
+    x.copy_from_slice(x_next);
 }
 
 /// One recursion pass over `n_samples` samples of one lane block: reads `w` (if `has_w`) and
@@ -451,16 +579,9 @@ fn recur<S: Shape, const W: usize>(
     n_samples: usize,
     lanes: Lanes<'_, W>,
 ) {
-    let zero = [0.0; W];
-    let (n, m, ni) = (sh.n(), sh.m(), sh.r());
-    let (a, b, c, d) = (&k.a[..n * n], &k.b[..n * ni], &k.c[..m * n], &k.d[..m * ni]);
-    let (k2, m0_inv) = (&k.k2[..ni * m], &k.m0_inv[..m * m]);
-    let (x, rest) = lanes.small.split_at_mut(n);
-    let (x_next, rest) = rest.split_at_mut(n);
-    let (v, rest) = rest.split_at_mut(m);
-    let (ev, rest) = rest.split_at_mut(m);
-    let u = &mut rest[..ni];
-    x.fill(zero);
+    let (m, ni) = (sh.m(), sh.r());
+    let mut rows = StepRows::split(sh, lanes.small);
+    rows.x.fill([0.0; W]);
     let w_all = &lanes.w[..if has_w { n_samples * ni } else { 0 }];
     let r_all = &lanes.r[..if has_r { n_samples * m } else { 0 }];
     let e_all = &mut lanes.e[..n_samples * m];
@@ -470,57 +591,13 @@ fn recur<S: Shape, const W: usize>(
         } else {
             &[]
         };
-        // v = r - C x - D w.
-        for aa in 0..m {
-            let mut acc = if has_r { r_all[i * m + aa] } else { zero };
-            for s in 0..n {
-                axmy(&mut acc, c[aa * n + s], &x[s]);
-            }
-            for (kk, wk) in wi.iter().enumerate() {
-                axmy(&mut acc, d[aa * ni + kk], wk);
-            }
-            v[aa] = acc;
-        }
-        match mode {
-            Mode::Open => {
-                ev.copy_from_slice(v);
-                if has_w {
-                    u.copy_from_slice(wi);
-                } else {
-                    u.fill(zero);
-                }
-            }
-            Mode::Closed => {
-                // e = (I + D K2)^-1 v, u = w + K2 e.
-                for aa in 0..m {
-                    let mut acc = zero;
-                    for bb in 0..m {
-                        axpy(&mut acc, m0_inv[aa * m + bb], &v[bb]);
-                    }
-                    ev[aa] = acc;
-                }
-                for kk in 0..ni {
-                    let mut acc = if has_w { wi[kk] } else { zero };
-                    for aa in 0..m {
-                        axpy(&mut acc, k2[kk * m + aa], &ev[aa]);
-                    }
-                    u[kk] = acc;
-                }
-            }
-        }
-        e_all[i * m..(i + 1) * m].copy_from_slice(ev);
-        // x <- A x + B u.
-        for s in 0..n {
-            let mut acc = zero;
-            for t in 0..n {
-                axpy(&mut acc, a[s * n + t], &x[t]);
-            }
-            for kk in 0..ni {
-                axpy(&mut acc, b[s * ni + kk], &u[kk]);
-            }
-            x_next[s] = acc;
-        }
-        x.copy_from_slice(x_next);
+        let ri = if has_r {
+            &r_all[i * m..(i + 1) * m]
+        } else {
+            &[]
+        };
+        step(sh, k, mode, has_w, has_r, wi, ri, &mut rows);
+        e_all[i * m..(i + 1) * m].copy_from_slice(rows.ev);
     }
 }
 
@@ -606,6 +683,10 @@ impl TrialKernel for StateSpaceLanes {
         NAME
     }
 
+    fn lanes(&self) -> Option<&StateSpaceLanes> {
+        Some(self)
+    }
+
     fn open_loop(
         &mut self,
         _op: &Operator,
@@ -678,10 +759,11 @@ mod tests {
         let mut paths = vec![Isa::Baseline];
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx2") {
+            let fma = std::arch::is_x86_feature_detected!("fma");
+            if fma && std::arch::is_x86_feature_detected!("avx2") {
                 paths.push(Isa::Avx2);
             }
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if fma && std::arch::is_x86_feature_detected!("avx512f") {
                 paths.push(Isa::Avx512);
             }
         }

@@ -1,0 +1,565 @@
+//! Whole trials of a block of jobs in SIMD lanes, lane-major from the first trial to the last.
+//!
+//! The kernel's passes ([`super::StateSpaceLanes`] as a [`crate::kernel::TrialKernel`]) take
+//! job-major columns, transpose them into lanes, recur and transpose back; the runner then
+//! forms the next input and the norms job by job. For deterministic jobs the runner instead
+//! keeps a block of [`LaneBlock`] buffers in lane order for all of a job's trials and calls
+//! [`super::StateSpaceLanes::lane_first`] and [`super::StateSpaceLanes::lane_next`], which do
+//! in one pass over the samples what the job-major path does in five: the learning input w of
+//! the next trial, the closed-loop recursion ([`super::step`], the same per-sample code as the
+//! kernel's passes), e = S r + (the response to w), u = w + K2 e, the check that u is finite
+//! and the sums of the L1, L2 and sup norms. Every operation is the job-major path's, on the
+//! same operands in the same order, so the results are bit-identical to it (tested in
+//! `tests/kernels.rs`).
+
+use super::{axpy, recur, step, Coefficients, Dynamic, Fixed, Isa, Lanes, Mode, Shape};
+use super::{StateSpaceLanes, StepRows};
+
+/// The learning law's switches of one trial, the same for every lane of a block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct LaneLaw {
+    /// Lead lam: w(i) reads the errors at sample i + lam.
+    pub(crate) lam: usize,
+    /// Whether the Ld1 e_{k-1} term is applied (false: e_0 = 0 in the first update).
+    pub(crate) use_prev: bool,
+    /// e_{k-1} is e_k (e_0 := e_1 in the first update).
+    pub(crate) prev_is_cur: bool,
+    /// The PD term Kd / dt (e_k(i + lam) - e_k(i + lam - 1)) is applied.
+    pub(crate) has_kd: bool,
+}
+
+/// Per-lane partial sums of one trial's error norms: element i of the per-sample maxima goes to
+/// accumulator i mod 4 as in [`crate::norm`]'s slice sums; the controllable part (i >= lam)
+/// counts from lam.
+#[derive(Debug, Clone)]
+struct NormAcc<const W: usize> {
+    l1: [[f64; W]; 4],
+    l2: [[f64; W]; 4],
+    max: [f64; W],
+    ctrl_l1: [[f64; W]; 4],
+    ctrl_l2: [[f64; W]; 4],
+    ctrl_max: [f64; W],
+    /// Maximum over the first lam samples, and their sum (NaN iff one of them is NaN).
+    unc_max: [f64; W],
+    unc_sum: [f64; W],
+    /// Sum of the trial's inputs: finite when every input is (if it is not, the inputs are
+    /// checked one by one: a sum of finite inputs may overflow).
+    u_sum: [f64; W],
+}
+
+impl<const W: usize> NormAcc<W> {
+    fn new() -> Self {
+        let z = [0.0; W];
+        Self {
+            l1: [z; 4],
+            l2: [z; 4],
+            max: z,
+            ctrl_l1: [z; 4],
+            ctrl_l2: [z; 4],
+            ctrl_max: z,
+            unc_max: z,
+            unc_sum: z,
+            u_sum: z,
+        }
+    }
+
+    /// The norm sums of a whole trial's errors `e` (N m rows), after the trial's pass: over
+    /// all samples, and for lam > 0 over the controllable and the uncontrollable samples.
+    #[inline(always)]
+    fn add_trial<S: Shape>(&mut self, sh: S, e: &[[f64; W]], n: usize, lam: usize) {
+        for g in (0..W).step_by(SUM_LANES) {
+            let all = range_sums(sh, e, g, 0, n);
+            store(&mut self.l1, &mut self.l2, &mut self.max, g, all);
+            if lam > 0 {
+                let ctrl = range_sums(sh, e, g, lam, n);
+                store(
+                    &mut self.ctrl_l1,
+                    &mut self.ctrl_l2,
+                    &mut self.ctrl_max,
+                    g,
+                    ctrl,
+                );
+                let unc = range_sums(sh, e, g, 0, lam);
+                let unc_sum = add(&add(&unc.0[0], &unc.0[1]), &add(&unc.0[2], &unc.0[3]));
+                self.unc_max[g..g + SUM_LANES].copy_from_slice(&unc.2);
+                self.unc_sum[g..g + SUM_LANES].copy_from_slice(&unc_sum);
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn add_input(&mut self, u: &[f64; W]) {
+        self.u_sum = add(&self.u_sum, u);
+    }
+}
+
+/// Lanes summed together in [`range_sums`] (one 512-bit vector): its accumulators then stay in
+/// registers.
+const SUM_LANES: usize = 8;
+
+/// Partial sums (4 accumulators, element i of the range to accumulator (i - start) mod 4, as
+/// the norm module's slice sums) of the per-sample maxima, and of their squares, and their
+/// maximum, over samples `start..end` of lanes `g..g + SUM_LANES`.
+#[allow(clippy::type_complexity)]
+#[inline(always)]
+fn range_sums<S: Shape, const W: usize>(
+    sh: S,
+    e: &[[f64; W]],
+    g: usize,
+    start: usize,
+    end: usize,
+) -> (
+    [[f64; SUM_LANES]; 4],
+    [[f64; SUM_LANES]; 4],
+    [f64; SUM_LANES],
+) {
+    let z = [0.0; SUM_LANES];
+    let (mut s, mut sq, mut mx) = ([z; 4], [z; 4], z);
+    let mut i = start;
+    while i + 4 <= end {
+        for q in 0..4 {
+            let a = maxima(sh, e, g, i + q);
+            s[q] = add(&s[q], &a);
+            sq[q] = add(&sq[q], &mul(&a, &a));
+            mx = max(&mx, &a);
+        }
+        i += 4;
+    }
+    for q in 0..end - i {
+        let a = maxima(sh, e, g, i + q);
+        s[q] = add(&s[q], &a);
+        sq[q] = add(&sq[q], &mul(&a, &a));
+        mx = max(&mx, &a);
+    }
+    (s, sq, mx)
+}
+
+/// a = max_j |e_j(i)| of lanes `g..g + SUM_LANES` (NaN if a component is NaN), as
+/// `norm::sample_maxima`.
+#[inline(always)]
+fn maxima<S: Shape, const W: usize>(sh: S, e: &[[f64; W]], g: usize, i: usize) -> [f64; SUM_LANES] {
+    let m = sh.m();
+    let mut a = [0.0; SUM_LANES];
+    if m == 1 {
+        for l in 0..SUM_LANES {
+            a[l] = e[i][g + l].abs();
+        }
+    } else {
+        for row in &e[i * m..(i + 1) * m] {
+            for l in 0..SUM_LANES {
+                let x = row[g + l].abs();
+                a[l] = if x > a[l] || x.is_nan() { x } else { a[l] };
+            }
+        }
+    }
+    a
+}
+
+/// Writes [`range_sums`] of lanes `g..g + SUM_LANES` into accumulators.
+#[allow(clippy::type_complexity)]
+#[inline(always)]
+fn store<const W: usize>(
+    l1: &mut [[f64; W]; 4],
+    l2: &mut [[f64; W]; 4],
+    max: &mut [f64; W],
+    g: usize,
+    (s, sq, mx): (
+        [[f64; SUM_LANES]; 4],
+        [[f64; SUM_LANES]; 4],
+        [f64; SUM_LANES],
+    ),
+) {
+    for q in 0..4 {
+        l1[q][g..g + SUM_LANES].copy_from_slice(&s[q]);
+        l2[q][g..g + SUM_LANES].copy_from_slice(&sq[q]);
+    }
+    max[g..g + SUM_LANES].copy_from_slice(&mx);
+}
+
+/// One lane's norm sums of a part of a trial (see [`LaneBlock::sums`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LaneSums {
+    /// The direct L1 sum of the per-sample maxima, combined as `(s0 + s1) + (s2 + s3)`.
+    pub(crate) l1: f64,
+    /// The direct sum of squares, combined the same way.
+    pub(crate) l2: f64,
+    /// The largest per-sample maximum, NaN if one was NaN.
+    pub(crate) sup: f64,
+}
+
+/// Lane-major buffers of one block of `W` jobs (a row per sample and channel, a column per
+/// lane) and the per-lane gains. Lanes without a job hold zeros and compute zeros.
+#[derive(Debug, Clone)]
+pub(crate) struct LaneBlock<const W: usize> {
+    /// Inputs u_k (N r rows); trial k's pass replaces them with u_{k+1}.
+    pub(crate) u: Vec<[f64; W]>,
+    /// Errors of trials k-1, k and k+1 (N m rows each).
+    e_prev: Vec<[f64; W]>,
+    e_cur: Vec<[f64; W]>,
+    /// The trial just computed.
+    pub(crate) e_new: Vec<[f64; W]>,
+    /// The reference term S r (N m rows), constant over the trials.
+    sr: Vec<[f64; W]>,
+    /// The reference term r = yd - O x0 of trial 1 (N m rows).
+    pub(crate) r: Vec<[f64; W]>,
+    /// Row-major r x m gains Ld1, K1, Kd / dt per lane.
+    pub(crate) ld1: Vec<[f64; W]>,
+    pub(crate) k1: Vec<[f64; W]>,
+    pub(crate) kd: Vec<[f64; W]>,
+    acc: NormAcc<W>,
+    n_samples: usize,
+    m: usize,
+}
+
+impl<const W: usize> LaneBlock<W> {
+    /// Zeroed buffers for `n_samples` samples of an `m`-output, `r`-input plant.
+    pub(crate) fn new(n_samples: usize, m: usize, r: usize) -> Self {
+        let rows = |k: usize| vec![[0.0; W]; k];
+        Self {
+            u: rows(n_samples * r),
+            e_prev: rows(n_samples * m),
+            e_cur: rows(n_samples * m),
+            e_new: rows(n_samples * m),
+            sr: rows(n_samples * m),
+            r: rows(n_samples * m),
+            ld1: rows(r * m),
+            k1: rows(r * m),
+            kd: rows(r * m),
+            acc: NormAcc::new(),
+            n_samples,
+            m,
+        }
+    }
+
+    /// Zeroes what lane `l`'s next trials read (inputs, errors, S r, gains), so a lane whose
+    /// job stopped computes zeros (never denormals or NaNs) while the block's other jobs run on.
+    pub(crate) fn clear_lane(&mut self, l: usize) {
+        for buf in [
+            &mut self.u,
+            &mut self.e_prev,
+            &mut self.e_cur,
+            &mut self.sr,
+            &mut self.ld1,
+            &mut self.k1,
+            &mut self.kd,
+        ] {
+            for row in buf.iter_mut() {
+                row[l] = 0.0;
+            }
+        }
+    }
+
+    /// e_{k-1} <- e_k <- e_{k+1}, before the next trial.
+    pub(crate) fn rotate(&mut self) {
+        std::mem::swap(&mut self.e_prev, &mut self.e_cur);
+        std::mem::swap(&mut self.e_cur, &mut self.e_new);
+    }
+
+    /// Lane `l`'s norm sums of the trial just computed over all samples or (`controllable`)
+    /// the samples i >= lam (the same sums for lam = 0).
+    pub(crate) fn sums(&self, l: usize, controllable: bool, lam: usize) -> LaneSums {
+        let a = &self.acc;
+        let (l1, l2, max) = if controllable && lam > 0 {
+            (&a.ctrl_l1, &a.ctrl_l2, &a.ctrl_max)
+        } else {
+            (&a.l1, &a.l2, &a.max)
+        };
+        let l1 = (l1[0][l] + l1[1][l]) + (l1[2][l] + l1[3][l]);
+        let l2 = (l2[0][l] + l2[1][l]) + (l2[2][l] + l2[3][l]);
+        // The maxima are >= 0, so the L1 sum is NaN exactly when one of them is.
+        LaneSums {
+            l1,
+            l2,
+            sup: if l1.is_nan() { f64::NAN } else { max[l] },
+        }
+    }
+
+    /// Lane `l`'s sup over the first lam samples of the trial just computed (0 for lam = 0).
+    pub(crate) fn uncontrollable_sup(&self, l: usize) -> f64 {
+        if self.acc.unc_sum[l].is_nan() {
+            f64::NAN
+        } else {
+            self.acc.unc_max[l]
+        }
+    }
+
+    /// Whether every input of lane `l`'s trial just computed is finite.
+    pub(crate) fn inputs_finite(&self, l: usize) -> bool {
+        self.acc.u_sum[l].is_finite() || self.u.iter().all(|row| row[l].is_finite())
+    }
+
+    /// The per-sample maxima of lane `l`'s trial just computed, as [`crate::norm::sample_maxima`].
+    pub(crate) fn sample_maxima(&self, l: usize, out: &mut [f64]) {
+        let m = self.m;
+        for (i, o) in out.iter_mut().enumerate().take(self.n_samples) {
+            let mut a = 0.0_f64;
+            for row in &self.e_new[i * m..(i + 1) * m] {
+                let x = row[l].abs();
+                a = if x > a || x.is_nan() { x } else { a };
+            }
+            *o = a;
+        }
+    }
+}
+
+/// Trial 1 of a block: S r once (into `sr`), e_1 = r - G u_1, the norms and the input check.
+#[inline(always)]
+fn first<S: Shape, const W: usize>(
+    sh: S,
+    k: &Coefficients,
+    blk: &mut LaneBlock<W>,
+    lam: usize,
+    small: &mut [[f64; W]],
+) {
+    let n = blk.n_samples;
+    let (m, ni) = (sh.m(), sh.r());
+    let lanes = Lanes {
+        w: &[],
+        r: &blk.r,
+        e: &mut blk.sr,
+        small: &mut *small,
+    };
+    recur(sh, k, Mode::Closed, false, true, n, lanes);
+    let lanes = Lanes {
+        w: &blk.u,
+        r: &blk.r,
+        e: &mut blk.e_new,
+        small,
+    };
+    recur(sh, k, Mode::Open, true, true, n, lanes);
+    blk.acc = NormAcc::new();
+    blk.acc.add_trial(sh, &blk.e_new[..n * m], n, lam);
+    for u in &blk.u[..n * ni] {
+        blk.acc.add_input(u);
+    }
+}
+
+/// Trial k + 1 >= 2 of a block, one pass over the samples (see the module docs):
+/// w = u_k + Ld1 e_{k-1} + K1 e_k + Kd Δe_k (shifted by lam), e_{k+1} = S r - T w,
+/// u_{k+1} = w + K2 e_{k+1}, norms.
+#[inline(always)]
+fn next<S: Shape, const W: usize>(
+    sh: S,
+    k: &Coefficients,
+    blk: &mut LaneBlock<W>,
+    law: LaneLaw,
+    small: &mut [[f64; W]],
+) {
+    let zero = [0.0; W];
+    let n = blk.n_samples;
+    let (m, ni) = (sh.m(), sh.r());
+    let siso = m == 1 && ni == 1;
+    let lam = law.lam;
+    let (step_rows, w) = small.split_at_mut(2 * sh.n() + 2 * m + ni);
+    let w = &mut w[..ni];
+    let mut rows = StepRows::split(sh, step_rows);
+    rows.x.fill(zero);
+    blk.acc = NormAcc::new();
+    let LaneBlock {
+        u,
+        e_prev,
+        e_cur,
+        e_new,
+        sr,
+        ld1,
+        k1,
+        kd,
+        acc,
+        ..
+    } = blk;
+    let eprev: &[[f64; W]] = if law.prev_is_cur { e_cur } else { e_prev };
+    let (ld1, k1, kd) = (&ld1[..ni * m], &k1[..ni * m], &kd[..ni * m]);
+    let k2 = &k.k2[..ni * m];
+    for i in 0..n {
+        // w(i) = u_k(i) + the learning terms, formed in locals.
+        for kk in 0..ni {
+            let mut wk = u[i * ni + kk];
+            if i + lam < n {
+                let src = i + lam;
+                let ec = &e_cur[src * m..(src + 1) * m];
+                let ep = &eprev[src * m..(src + 1) * m];
+                let row = kk * m;
+                // SISO: s = k e_k, as the runner's SISO path; MIMO: s = 0 + sum_a k e_k[a].
+                let mut s = if siso {
+                    mul(&k1[0], &ec[0])
+                } else {
+                    let mut s = zero;
+                    for a in 0..m {
+                        s = mul_add(&s, &k1[row + a], &ec[a]);
+                    }
+                    s
+                };
+                if law.use_prev {
+                    for a in 0..m {
+                        s = mul_add(&s, &ld1[row + a], &ep[a]);
+                    }
+                }
+                if law.has_kd {
+                    for a in 0..m {
+                        let before = if src > 0 {
+                            e_cur[(src - 1) * m + a]
+                        } else {
+                            zero
+                        };
+                        let diff = sub(&ec[a], &before);
+                        s = mul_add(&s, &kd[row + a], &diff);
+                    }
+                }
+                wk = add(&wk, &s);
+            }
+            w[kk] = wk;
+        }
+        step(sh, k, Mode::Closed, true, false, w, &[], &mut rows);
+        // e = S r + (the response to w), as the kernel's pass adds its base.
+        for a in 0..m {
+            e_new[i * m + a] = add(&sr[i * m + a], &rows.ev[a]);
+        }
+        let e = &e_new[i * m..(i + 1) * m];
+        // u_{k+1} = w + K2 e_{k+1}.
+        for kk in 0..ni {
+            let mut s = w[kk];
+            for a in 0..m {
+                axpy(&mut s, k2[kk * m + a], &e[a]);
+            }
+            u[i * ni + kk] = s;
+            acc.add_input(&s);
+        }
+    }
+    acc.add_trial(sh, &e_new[..n * m], n, lam);
+}
+
+/// `a + b` in every lane.
+#[inline(always)]
+fn add<const W: usize>(a: &[f64; W], b: &[f64; W]) -> [f64; W] {
+    let mut o = [0.0; W];
+    for l in 0..W {
+        o[l] = a[l] + b[l];
+    }
+    o
+}
+
+/// `a - b` in every lane.
+#[inline(always)]
+fn sub<const W: usize>(a: &[f64; W], b: &[f64; W]) -> [f64; W] {
+    let mut o = [0.0; W];
+    for l in 0..W {
+        o[l] = a[l] - b[l];
+    }
+    o
+}
+
+/// `a * b` in every lane.
+#[inline(always)]
+fn mul<const W: usize>(a: &[f64; W], b: &[f64; W]) -> [f64; W] {
+    let mut o = [0.0; W];
+    for l in 0..W {
+        o[l] = a[l] * b[l];
+    }
+    o
+}
+
+/// `acc + g * x` in every lane (two roundings, as everywhere in the runner).
+#[inline(always)]
+fn mul_add<const W: usize>(acc: &[f64; W], g: &[f64; W], x: &[f64; W]) -> [f64; W] {
+    let mut o = [0.0; W];
+    for l in 0..W {
+        o[l] = acc[l] + g[l] * x[l];
+    }
+    o
+}
+
+/// The larger of `a` and `b` in every lane (`b` where `b > a`, else `a`, as the norms' maxima).
+#[inline(always)]
+fn max<const W: usize>(a: &[f64; W], b: &[f64; W]) -> [f64; W] {
+    let mut o = [0.0; W];
+    for l in 0..W {
+        o[l] = if b[l] > a[l] { b[l] } else { a[l] };
+    }
+    o
+}
+
+/// Which trial of a block to run.
+#[derive(Clone, Copy)]
+enum Which {
+    First { lam: usize },
+    Next(LaneLaw),
+}
+
+/// Runs `which` on a block with the plant's shape monomorphised for the common small shapes
+/// (the per-sample rows then live in registers), as the kernel's passes do.
+#[inline(always)]
+fn body<const W: usize>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which) {
+    macro_rules! fixed {
+        ($($n:literal, $m:literal, $r:literal);*) => {
+            match (k.n, k.m, k.r) {
+                $(($n, $m, $r) => {
+                    let mut small = [[0.0; W]; 2 * $n + 2 * $m + 2 * $r];
+                    run(Fixed::<$n, $m, $r>, k, blk, which, &mut small)
+                })*
+                (n, m, r) => {
+                    let mut small = vec![[0.0; W]; 2 * n + 2 * m + 2 * r];
+                    run(Dynamic { n, m, r }, k, blk, which, &mut small)
+                }
+            }
+        };
+    }
+    fixed!(1, 1, 1; 2, 1, 1; 3, 1, 1; 4, 1, 1; 2, 2, 2; 3, 2, 2; 4, 2, 2)
+}
+
+#[inline(always)]
+fn run<S: Shape, const W: usize>(
+    sh: S,
+    k: &Coefficients,
+    blk: &mut LaneBlock<W>,
+    which: Which,
+    small: &mut [[f64; W]],
+) {
+    match which {
+        Which::First { lam } => first(sh, k, blk, lam, small),
+        Which::Next(law) => next(sh, k, blk, law, small),
+    }
+}
+
+/// Generates [`body`] compiled with a target feature enabled.
+macro_rules! body_with_feature {
+    ($name:ident, $feature:literal) => {
+        /// [`body`] compiled with this instruction set enabled.
+        ///
+        /// # Safety
+        /// The CPU must support the feature (checked by [`Isa::detect`]).
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        unsafe fn $name<const W: usize>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which) {
+            body(k, blk, which)
+        }
+    };
+}
+
+body_with_feature!(body_avx2, "avx2,fma");
+body_with_feature!(body_avx512, "avx512f,fma");
+
+impl StateSpaceLanes {
+    fn lane_dispatch<const W: usize>(&self, blk: &mut LaneBlock<W>, which: Which) {
+        match self.isa {
+            Isa::Baseline => body(&self.k, blk, which),
+            // SAFETY: `Isa::detect` saw the feature on this CPU.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { body_avx2(&self.k, blk, which) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { body_avx512(&self.k, blk, which) },
+        }
+    }
+
+    /// Trial 1 of a lane block from its `r` and `u` (u_1): S r, e_1 = r - G u_1 into `e_new`,
+    /// its norm sums and input check (lead `lam`).
+    pub(crate) fn lane_first<const W: usize>(&self, blk: &mut LaneBlock<W>, lam: usize) {
+        self.lane_dispatch(blk, Which::First { lam })
+    }
+
+    /// The next trial of a lane block (after [`LaneBlock::rotate`]): e_{k+1} into `e_new`,
+    /// u_{k+1} into `u`, norm sums and input check.
+    pub(crate) fn lane_next<const W: usize>(&self, blk: &mut LaneBlock<W>, law: LaneLaw) {
+        self.lane_dispatch(blk, Which::Next(law))
+    }
+}

@@ -1,0 +1,256 @@
+//! The runner's lane path: deterministic jobs on the state-space kernel stay in SIMD lanes
+//! (lane-major buffers, [`LaneBlock`]) for all of their trials.
+//!
+//! The job-major path ([`super::Batch`]) hands the kernel job columns every trial, which the
+//! kernel transposes into lanes and back, and then forms the learning input, the next input and
+//! every norm job by job. Here a block of jobs is filled once (reference term, initial input,
+//! gains), every trial is one fused pass of the kernel ([`StateSpaceLanes::lane_next`]) and the
+//! per-job bookkeeping ([`JobState::record_trial`]) reads the pass's norm sums. The arithmetic
+//! is the job-major path's operation for operation, so outcomes are bit-identical to it
+//! (`tests/kernels.rs` checks every number of every outcome).
+//!
+//! Each block runs its own trial loop to the end; a job that stops has its lane zeroed (it then
+//! computes zeros, never denormals or NaNs), and the block ends when all its jobs have stopped.
+
+use super::{new_state, reference_term, JobInput, JobOutcome, JobState, Samples, TrialNorms};
+use crate::kernel::{LaneBlock, LaneLaw, StateSpaceLanes, LANES, TAIL_LANES};
+use crate::law::E0Convention;
+use crate::norm::{lp_root, Norm, LP_DIRECT_FLOOR};
+use crate::operator::Operator;
+
+/// What the lane path needs the same for every job of a batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct Switches {
+    e0: E0Convention,
+    has_kd: bool,
+}
+
+/// The shared switches of deterministic `jobs`, or `None` when they differ (the job-major path
+/// then runs them: a lane's learning terms are applied for the whole block).
+pub(super) fn switches(jobs: &[&JobInput<'_>]) -> Option<Switches> {
+    let first = jobs.first()?;
+    let sw = Switches {
+        e0: first.settings.e0,
+        has_kd: first.law.kd.is_some(),
+    };
+    jobs.iter()
+        .all(|j| j.settings.e0 == sw.e0 && j.law.kd.is_some() == sw.has_kd)
+        .then_some(sw)
+}
+
+/// Runs validated deterministic `jobs` sharing `op` in lane blocks; outcomes in input order.
+pub(super) fn run(
+    op: &Operator,
+    ss: &StateSpaceLanes,
+    jobs: &[&JobInput<'_>],
+    sw: Switches,
+    kernel: &'static str,
+) -> Vec<JobOutcome> {
+    let mut states: Vec<JobState> = jobs.iter().map(|j| new_state(op, j, kernel)).collect();
+    let (n, m, r) = (op.n_samples(), op.n_outputs(), op.n_inputs());
+    let mut d = Driver {
+        op,
+        ss,
+        sw,
+        lam: op.lead(),
+        term: vec![0.0; n * m],
+        x0: vec![0.0; op.plant().n_states()],
+        amax: vec![0.0; n],
+    };
+    let mut full: Option<LaneBlock<LANES>> = None;
+    let mut tail: Option<LaneBlock<TAIL_LANES>> = None;
+    let mut c0 = 0;
+    while jobs.len() - c0 >= LANES {
+        let blk = full.get_or_insert_with(|| LaneBlock::new(n, m, r));
+        let c1 = c0 + LANES;
+        d.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
+        c0 = c1;
+    }
+    while c0 < jobs.len() {
+        let blk = tail.get_or_insert_with(|| LaneBlock::new(n, m, r));
+        let c1 = (c0 + TAIL_LANES).min(jobs.len());
+        d.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
+        c0 = c1;
+    }
+    states.into_iter().map(|s| s.outcome).collect()
+}
+
+/// Scratch shared by the blocks of one batch.
+struct Driver<'o> {
+    op: &'o Operator,
+    ss: &'o StateSpaceLanes,
+    sw: Switches,
+    lam: usize,
+    /// One job's reference term (N m).
+    term: Vec<f64>,
+    /// One job's initial state.
+    x0: Vec<f64>,
+    /// One job's per-sample maxima (for the norms without lane sums).
+    amax: Vec<f64>,
+}
+
+impl Driver<'_> {
+    /// All trials of up to `W` jobs (lane l = `jobs[l]`). Every lane's reference term, initial
+    /// input and gains are written here (zeros for lanes without a job); the errors and S r are
+    /// computed before they are read, so what an earlier block left in `blk` does not matter.
+    fn block<const W: usize>(
+        &mut self,
+        blk: &mut LaneBlock<W>,
+        jobs: &[&JobInput<'_>],
+        states: &mut [JobState],
+    ) {
+        let op = self.op;
+        let (n, m, r) = (op.n_samples(), op.n_outputs(), op.n_inputs());
+        let (lam, dt, rm) = (self.lam, op.dt(), r * m);
+        for l in 0..W {
+            let Some((job, st)) = jobs.get(l).zip(states.get(l)) else {
+                for buf in [
+                    &mut blk.r,
+                    &mut blk.u,
+                    &mut blk.ld1,
+                    &mut blk.k1,
+                    &mut blk.kd,
+                ] {
+                    for row in buf.iter_mut() {
+                        row[l] = 0.0;
+                    }
+                }
+                continue;
+            };
+            for (k, x) in self.x0.iter_mut().enumerate() {
+                *x = job.x0.map_or(0.0, |x0| x0[k]);
+            }
+            reference_term(op, job, &self.x0, &mut self.term);
+            for (row, &v) in blk.r.iter_mut().zip(&self.term) {
+                row[l] = v;
+            }
+            for i in 0..n {
+                for k in 0..r {
+                    blk.u[i * r + k][l] = job.initial_input.map_or(0.0, |u1| u1[(i, k)]);
+                }
+            }
+            let g = &st.gains;
+            for q in 0..rm {
+                blk.ld1[q][l] = g[q];
+                blk.k1[q][l] = g[rm + q];
+                blk.kd[q][l] = if self.sw.has_kd { g[2 * rm + q] } else { 0.0 };
+            }
+        }
+        self.ss.lane_first(blk, lam);
+        let mut live = [false; W];
+        live[..jobs.len()].fill(true);
+        // Lanes whose job stopped this trial: zeroed only if the block runs on.
+        let mut stopped = [false; W];
+        let mut trial = 1;
+        loop {
+            for l in 0..jobs.len() {
+                if !live[l] {
+                    continue;
+                }
+                let (job, st) = (jobs[l], &mut states[l]);
+                if let Some(sig) = st.outcome.signals.iter_mut().find(|t| t.trial == trial) {
+                    for i in 0..n {
+                        for a in 0..m {
+                            let e = blk.e_new[i * m + a][l];
+                            sig.e[(i, a)] = e;
+                            sig.y[(i, a)] = job.reference[(i, a)] - e;
+                        }
+                        for k in 0..r {
+                            sig.u[(i, k)] = blk.u[i * r + k][l];
+                        }
+                    }
+                }
+                let u_finite = blk.inputs_finite(l);
+                let mut norms = LaneNorms {
+                    blk: &*blk,
+                    lane: l,
+                    lam,
+                    dt,
+                    amax: &mut self.amax,
+                    have_amax: false,
+                };
+                if let Some(t) = st.record_trial(job.settings, trial, lam, n, &mut norms, u_finite)
+                {
+                    st.finish(t, trial);
+                    live[l] = false;
+                    stopped[l] = true;
+                }
+            }
+            if !live.contains(&true) {
+                break;
+            }
+            for (l, s) in stopped.iter_mut().enumerate() {
+                if std::mem::take(s) {
+                    blk.clear_lane(l);
+                }
+            }
+            blk.rotate();
+            trial += 1;
+            let first_update = trial == 2;
+            let law = LaneLaw {
+                lam,
+                use_prev: !(first_update && self.sw.e0 == E0Convention::Zero),
+                prev_is_cur: first_update && self.sw.e0 == E0Convention::RepeatFirst,
+                has_kd: self.sw.has_kd,
+            };
+            self.ss.lane_next(blk, law);
+        }
+    }
+}
+
+/// [`TrialNorms`] of one lane of a block: L1, L2 and sup from the pass's sums (as
+/// [`Norm::eval_maxima`] forms them), every other norm and the rare rescaled sums from the
+/// lane's per-sample maxima.
+struct LaneNorms<'a, const W: usize> {
+    blk: &'a LaneBlock<W>,
+    lane: usize,
+    lam: usize,
+    dt: f64,
+    amax: &'a mut [f64],
+    have_amax: bool,
+}
+
+impl<const W: usize> LaneNorms<'_, W> {
+    fn general(&mut self, norm: Norm, part: Samples) -> f64 {
+        if !self.have_amax {
+            self.blk.sample_maxima(self.lane, self.amax);
+            self.have_amax = true;
+        }
+        let a = match part {
+            Samples::All => &self.amax[..],
+            Samples::Controllable => &self.amax[self.lam..],
+            Samples::Uncontrollable => &self.amax[..self.lam],
+        };
+        norm.eval_maxima(a, self.dt)
+    }
+}
+
+impl<const W: usize> TrialNorms for LaneNorms<'_, W> {
+    fn eval(&mut self, norm: Norm, part: Samples) -> f64 {
+        let sup = matches!(norm, Norm::Sup) || matches!(norm, Norm::Lp(p) if p.is_infinite());
+        if part == Samples::Uncontrollable {
+            return if self.lam == 0 {
+                norm.eval_maxima(&[], self.dt)
+            } else if sup {
+                self.blk.uncontrollable_sup(self.lane)
+            } else {
+                self.general(norm, part)
+            };
+        }
+        let s = self
+            .blk
+            .sums(self.lane, part == Samples::Controllable, self.lam);
+        let direct = match norm {
+            _ if sup => return s.sup,
+            Norm::Lp(1.0) => s.l1,
+            Norm::Lp(2.0) => s.l2,
+            _ => return self.general(norm, part),
+        };
+        let p = if let Norm::Lp(p) = norm { p } else { 1.0 };
+        if direct.is_finite() && direct > LP_DIRECT_FLOOR {
+            lp_root(direct, self.dt, p)
+        } else {
+            self.general(norm, part)
+        }
+    }
+}
