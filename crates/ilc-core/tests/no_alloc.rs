@@ -114,5 +114,21 @@ fn trial_loop_does_not_allocate() {
         let (b20, _) = count(|| run_batch(&op, &jobs20, Par::Seq));
         let (b300, _) = count(|| run_batch(&op, &jobs300, Par::Seq));
         assert_eq!(b20, b300);
+        // The state-space kernel: the runner's lane path (deterministic jobs; 37 of them fill a
+        // full lane block and two tail blocks) and the job-major path (perturbed jobs).
+        let jobs20: Vec<_> = (0..37).map(|_| job(&s20)).collect();
+        let jobs300: Vec<_> = (0..37).map(|_| job(&s300)).collect();
+        let lanes = |jobs: &[JobInput<'_>]| {
+            let mut k = StateSpaceLanes::new(&op);
+            run_batch_with_kernel(&op, jobs, &mut k, Par::Seq)
+        };
+        let _ = lanes(&jobs20);
+        let (l20, o20) = count(|| lanes(&jobs20));
+        let (l300, o300) = count(|| lanes(&jobs300));
+        assert_eq!((o20[36].trials_run, o300[36].trials_run), (20, 300));
+        assert_eq!(
+            l20, l300,
+            "state-space allocations: {l20} for 20 trials, {l300} for 300 ({p:?})"
+        );
     }
 }
