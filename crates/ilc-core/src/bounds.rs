@@ -40,6 +40,8 @@ pub(crate) struct BoundsData<'a> {
     pub(crate) feedthrough_inv: MatRef<'a, f64>,
     /// Cache of int_0^T |C e^(At) B| dt for SISO continuous sources (per operator).
     pub(crate) unit_kernel_integral: Option<&'a std::sync::OnceLock<f64>>,
+    /// Cache of kappa_k2, which depends only on the operator (Markov blocks, lead, K2).
+    pub(crate) kappa_k2: Option<&'a std::sync::OnceLock<f64>>,
 }
 
 /// All bound quantities of one (operator, law).
@@ -142,11 +144,32 @@ impl Bounds {
             feedthrough: p.feedthrough.as_ref(),
             feedthrough_inv: p.feedthrough_inv.as_ref(),
             unit_kernel_integral: None,
+            kappa_k2: None,
         };
         Ok(Self::from_data(&data, law, continuous))
     }
 
     fn from_data(op: &BoundsData<'_>, law: &NormalisedLaw, continuous: bool) -> Self {
+        let mut out = match siso_markov(op, law) {
+            Some(h) => Self::discrete_siso(op, h, law),
+            None => Self::discrete_general(op, law),
+        };
+        if continuous {
+            out.add_continuous(op, law);
+        }
+        out
+    }
+
+    /// kappa_k2 = sum_{j=1}^{nc-1} ||h_j K2|| through the operator's cache when it has one.
+    fn kappa_k2(op: &BoundsData<'_>, compute: impl FnOnce() -> f64) -> f64 {
+        match op.kappa_k2 {
+            Some(cell) => *cell.get_or_init(compute),
+            None => compute(),
+        }
+    }
+
+    /// The discrete bounds (continuous integrals `None`) for any m x r plant.
+    fn discrete_general(op: &BoundsData<'_>, law: &NormalisedLaw) -> Self {
         let m = op.plant.n_outputs();
         let n = op.markov.nrows() / m;
         let lam = op.lead;
@@ -155,9 +178,11 @@ impl Bounds {
         let markov = op.markov;
         let hat = |j: usize| markov_block(markov, m, lam + j);
 
-        let kappa_k2: f64 = (1..nc)
-            .map(|j| prod_norm(markov_block(markov, m, j), op.k2, None))
-            .sum();
+        let kappa_k2 = Self::kappa_k2(op, || {
+            (1..nc)
+                .map(|j| prod_norm(markov_block(markov, m, j), op.k2, None))
+                .sum()
+        });
         let kappa_of =
             |k: MatRef<'_, f64>| -> f64 { (1..nc).map(|j| prod_norm(hat(j), k, None)).sum() };
         let kappa_k1 = kappa_of(law.k1.as_ref());
@@ -212,7 +237,7 @@ impl Bounds {
             p0.as_ref(),
         );
 
-        let mut out = Self {
+        Self {
             lead: lam,
             kappa_k2,
             kappa_k1,
@@ -234,8 +259,111 @@ impl Bounds {
             kappa_k1_continuous: None,
             kappa_ld1_continuous: None,
             spectral_radius,
+        }
+    }
+
+    /// The discrete bounds of a SISO plant (m = r = 1) from the Markov parameters `h`
+    /// (h_0..h_(N-1), contiguous): the same sums as [`Bounds::discrete_general`] in the same
+    /// order with the same operations, so every value is bit-identical, but as scalar loops
+    /// (one fused pass for the five lead-shifted sums) instead of 1 x 1 matrix products.
+    fn discrete_siso(op: &BoundsData<'_>, h: &[f64], law: &NormalisedLaw) -> Self {
+        let lam = op.lead;
+        let nc = h.len() - lam;
+        let dt = op.plant.dt();
+        let hat = &h[lam..];
+        let k2 = op.k2[(0, 0)];
+        // The empty sum of `Iterator::sum` (its start value), so nc = 1 matches too.
+        let zero: f64 = std::iter::empty::<f64>().sum();
+        let kappa_k2 = Self::kappa_k2(op, || (1..nc).map(|j| (h[j] * k2).abs()).sum());
+
+        let (k1, ld1, lp1, k1p) = (
+            law.k1[(0, 0)],
+            law.ld1[(0, 0)],
+            law.lp1[(0, 0)],
+            law.k1_paper[(0, 0)],
+        );
+        // q_j = ĥ_j ka + ĥ_(j-1) kb (kb only for PD), as `prod_norm` adds them.
+        let kd_dt = law.kd.as_ref().map(|kd| kd[(0, 0)] / dt);
+        let (ka, kap) = match kd_dt {
+            Some(kd) => (k1 + kd, k1p + kd),
+            None => (k1, k1p),
         };
-        if continuous {
+        let mut kappa_k1 = zero;
+        let mut kappa_ld1 = zero;
+        let mut kappa_lp1 = zero;
+        let mut tail = zero;
+        let mut tail_paper = zero;
+        match kd_dt {
+            Some(kd) => {
+                let kb = -kd;
+                for j in 1..nc {
+                    let (hj, hp) = (hat[j], hat[j - 1]);
+                    kappa_k1 += (hj * k1).abs();
+                    kappa_ld1 += (hj * ld1).abs();
+                    kappa_lp1 += (hj * lp1).abs();
+                    tail += (hj * ka + hp * kb).abs();
+                    tail_paper += (hj * kap + hp * kb).abs();
+                }
+            }
+            None => {
+                for &hj in &hat[1..nc] {
+                    kappa_k1 += (hj * k1).abs();
+                    kappa_ld1 += (hj * ld1).abs();
+                    kappa_lp1 += (hj * lp1).abs();
+                    tail_paper += (hj * kap).abs();
+                }
+                // Without Kd, q_j = ĥ_j K1: the tail is kappa_k1 term for term.
+                tail = kappa_k1;
+            }
+        }
+
+        let rho_minus = 1.0 / inf_norm(op.feedthrough_inv) - kappa_k2;
+        let rho_minus_paper = inf_norm(op.feedthrough) - kappa_k2;
+        let h0 = hat[0];
+        let p0 = h0 * ld1;
+        let rho_1 = p0.abs() + kappa_ld1;
+        let q0 = h0 * ka;
+        let rho_2 = (1.0 - q0).abs() + tail;
+        let rho_2_paper = (1.0 - h0 * kap).abs() + tail_paper;
+        let ratio = |num: f64, den: f64| if den > 0.0 { num / den } else { f64::INFINITY };
+        let rho_bar = ratio(rho_1 + rho_2, rho_minus);
+        let rho_bar_paper = ratio(rho_1 + rho_2_paper, rho_minus_paper);
+        let lambda_condition = (1.0 - h0 * lp1).abs();
+        let rho_p_type = lambda_condition + kappa_lp1;
+        let rho_pd = (law.law == Law::PdType).then_some(rho_2);
+        let spectral_radius = quadratic_max_root(op.feedthrough[(0, 0)], 1.0 - q0, p0);
+        Self {
+            lead: lam,
+            kappa_k2,
+            kappa_k1,
+            kappa_ld1,
+            rho_minus,
+            rho_minus_paper,
+            rho_1,
+            rho_2,
+            rho_2_paper,
+            rho_bar,
+            rho_bar_paper,
+            theorem_holds: rho_minus > 0.0 && rho_bar < 1.0,
+            theorem_holds_paper: rho_minus_paper > 0.0 && rho_bar_paper < 1.0,
+            rho_p_type,
+            lambda_condition,
+            rho_pd,
+            pd_note2_continuous: None,
+            kappa_k2_continuous: None,
+            kappa_k1_continuous: None,
+            kappa_ld1_continuous: None,
+            spectral_radius,
+        }
+    }
+
+    /// Adds the continuous integrals when the plant came from [`crate::ContinuousPlant::zoh`].
+    fn add_continuous(&mut self, op: &BoundsData<'_>, law: &NormalisedLaw) {
+        let out = self;
+        let m = op.plant.n_outputs();
+        let n = op.markov.nrows() / m;
+        let dt = op.plant.dt();
+        {
             if let Some(cp) = op.plant.continuous_source() {
                 let horizon = (n - 1) as f64 * dt;
                 // SISO: ||C e^(At) B K|| = |K| |C e^(At) B|, one integral (cached per operator).
@@ -261,8 +389,29 @@ impl Bounds {
                 }
             }
         }
-        out
     }
+}
+
+/// The Markov parameters as one contiguous slice when the plant and every gain are 1 x 1
+/// (the SISO fast path of [`Bounds::from_data`] applies).
+fn siso_markov<'a>(op: &BoundsData<'a>, law: &NormalisedLaw) -> Option<&'a [f64]> {
+    let one = |k: MatRef<'_, f64>| k.nrows() == 1 && k.ncols() == 1;
+    let gains = [&law.k1, &law.ld1, &law.lp1, &law.k1_paper];
+    if op.markov.ncols() != 1
+        || op.plant.n_outputs() != 1
+        || !one(op.k2)
+        || !one(op.feedthrough)
+        || !one(op.feedthrough_inv)
+        || !gains.iter().all(|k| one(k.as_ref()))
+        || !law.kd.as_ref().is_none_or(|kd| one(kd.as_ref()))
+    {
+        return None;
+    }
+    op.markov
+        .col(0)
+        .try_as_col_major()
+        .map(|c| c.as_slice())
+        .filter(|h| h.len() > op.lead)
 }
 
 /// ||h k + h2 k2||_inf for small blocks, without allocating (`extra` = (h2, k2)).
@@ -396,5 +545,113 @@ pub fn quadratic_roots(a: f64, b: f64, c: f64) -> ((f64, f64), (f64, f64)) {
         let re = b / (2.0 * a);
         let im = (-disc).sqrt() / (2.0 * a);
         ((re, im), (re, -im))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::law::Gains;
+    use proptest::prelude::*;
+
+    /// Every field of two bounds, as bits (NaN payloads included).
+    fn bits(b: &Bounds) -> Vec<Option<u64>> {
+        let f = |x: f64| Some(x.to_bits());
+        let o = |x: Option<f64>| x.map(f64::to_bits);
+        vec![
+            Some(b.lead as u64),
+            f(b.kappa_k2),
+            f(b.kappa_k1),
+            f(b.kappa_ld1),
+            f(b.rho_minus),
+            f(b.rho_minus_paper),
+            f(b.rho_1),
+            f(b.rho_2),
+            f(b.rho_2_paper),
+            f(b.rho_bar),
+            f(b.rho_bar_paper),
+            Some(b.theorem_holds as u64),
+            Some(b.theorem_holds_paper as u64),
+            f(b.rho_p_type),
+            f(b.lambda_condition),
+            o(b.rho_pd),
+            o(b.pd_note2_continuous),
+            o(b.kappa_k2_continuous),
+            o(b.kappa_k1_continuous),
+            o(b.kappa_ld1_continuous),
+            f(b.spectral_radius),
+        ]
+    }
+
+    const LAWS: [Law; 4] = [Law::Fast, Law::OpenLoopDifference, Law::PType, Law::PdType];
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+
+        /// The SISO fast path equals the general 1 x 1 matrix path bit for bit, and so does
+        /// the operator's cached kappa_k2 (random plants with n <= 3 states, leads 0-2,
+        /// every law).
+        #[test]
+        fn siso_fast_path_is_bit_identical(
+            n_states in 1usize..=3,
+            entries in proptest::collection::vec(-1.5f64..1.5, 16),
+            d in prop_oneof![Just(0.0), -2.0f64..2.0],
+            dt in 0.001f64..0.5,
+            n_samples in 1usize..60,
+            lead in 0usize..=2,
+            law_index in 0usize..4,
+            gains in proptest::collection::vec(-3.0f64..3.0, 4),
+            zero_gain in 0usize..6,
+        ) {
+            let mut e = entries.into_iter();
+            let mut next = || e.next().unwrap_or(0.5);
+            let a: Vec<Vec<f64>> =
+                (0..n_states).map(|_| (0..n_states).map(|_| 0.6 * next()).collect()).collect();
+            let b: Vec<Vec<f64>> = (0..n_states).map(|_| vec![next()]).collect();
+            let c = vec![(0..n_states).map(|_| next()).collect::<Vec<f64>>()];
+            let plant = DiscretePlant::from_rows(&a, &b, &c, &[vec![d]], dt).unwrap();
+            let mut g = gains.clone();
+            if zero_gain < 4 {
+                g[zero_gain] = 0.0;
+            }
+            let law = LAWS[law_index]
+                .normalise(&Gains::scalars(g[0], g[1], g[2], g[3]), 1, 1)
+                .unwrap();
+            let Ok(op) = Operator::new_structured(&plant, n_samples, Lead::Fixed(lead), &law.k2)
+            else {
+                return Ok(());
+            };
+            let mut data = op.bounds_data();
+            data.kappa_k2 = None;
+            let h = siso_markov(&data, &law).expect("a SISO operator takes the fast path");
+            let fast = Bounds::discrete_siso(&data, h, &law);
+            let general = Bounds::discrete_general(&data, &law);
+            prop_assert_eq!(bits(&fast), bits(&general), "fast {:?}\ngeneral {:?}", fast, general);
+            // Through the operator (cached kappa_k2), twice.
+            prop_assert_eq!(bits(&op.bounds(&law)), bits(&general));
+            prop_assert_eq!(bits(&op.bounds(&law)), bits(&general));
+        }
+    }
+
+    /// A MIMO operator never takes the SISO path.
+    #[test]
+    fn mimo_takes_the_general_path() {
+        let plant = DiscretePlant::from_rows(
+            &[vec![0.5, 0.0], vec![0.1, 0.3]],
+            &[vec![1.0, 0.0], vec![0.0, 1.0]],
+            &[vec![1.0, 0.0], vec![0.0, 1.0]],
+            &[vec![0.0, 0.0], vec![0.0, 0.0]],
+            0.1,
+        )
+        .unwrap();
+        let law = Law::Fast
+            .normalise(&Gains::scalars(0.5, 0.1, 0.0, 0.0), 2, 2)
+            .unwrap();
+        let op = Operator::new_structured(&plant, 20, Lead::Auto, &law.k2).unwrap();
+        assert!(siso_markov(&op.bounds_data(), &law).is_none());
+        assert_eq!(
+            bits(&op.bounds(&law)),
+            bits(&Bounds::discrete_general(&op.bounds_data(), &law))
+        );
     }
 }

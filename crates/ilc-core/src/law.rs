@@ -45,55 +45,82 @@ impl Law {
     /// P-type uses Lp1; open-loop difference Lp1, Ld1; PD-type Lp1 (as Lp) and Ld1 (as Ld);
     /// the fast law all four.
     pub fn normalise(&self, gains: &Gains, m: usize, r: usize) -> Result<NormalisedLaw, CoreError> {
-        let lp1 = gains.lp1.to_matrix("Lp1", m, r)?;
-        let ld1 = gains.ld1.to_matrix("Ld1", m, r)?;
-        let lp2 = gains.lp2.to_matrix("Lp2", m, r)?;
-        let ld2 = gains.ld2.to_matrix("Ld2", m, r)?;
-        let zero = Mat::<f64>::zeros(r, m);
-        let comb = |terms: &[(f64, &Mat<f64>)]| {
+        // Validated views (no matrix is built for a scalar gain, none is copied for a
+        // matrix gain): every output matrix is allocated once, straight from the gains.
+        let lp1 = gains.lp1.checked("Lp1", m, r)?;
+        let ld1 = gains.ld1.checked("Ld1", m, r)?;
+        let lp2 = gains.lp2.checked("Lp2", m, r)?;
+        let ld2 = gains.ld2.checked("Ld2", m, r)?;
+        let zero = || Mat::<f64>::zeros(r, m);
+        let of = |g: GainView<'_>| Mat::from_fn(r, m, |i, j| g.get(i, j));
+        let comb = |terms: &[(f64, GainView<'_>)]| {
             Mat::from_fn(r, m, |i, j| {
-                terms.iter().map(|(c, g)| c * g[(i, j)]).sum::<f64>()
+                terms.iter().map(|(c, g)| c * g.get(i, j)).sum::<f64>()
             })
         };
         let out = match self {
             Law::Fast => NormalisedLaw {
                 law: *self,
-                ld1: ld1.clone(),
-                k1: comb(&[(1.0, &lp1), (-1.0, &ld1), (1.0, &ld2)]),
+                ld1: of(ld1),
+                k1: comb(&[(1.0, lp1), (-1.0, ld1), (1.0, ld2)]),
                 kd: None,
-                k2: comb(&[(1.0, &lp2), (-1.0, &ld2)]),
-                k1_paper: comb(&[(1.0, &lp1), (1.0, &ld1), (1.0, &ld2)]),
-                lp1,
+                k2: comb(&[(1.0, lp2), (-1.0, ld2)]),
+                k1_paper: comb(&[(1.0, lp1), (1.0, ld1), (1.0, ld2)]),
+                lp1: of(lp1),
             },
             Law::OpenLoopDifference => NormalisedLaw {
                 law: *self,
-                ld1: ld1.clone(),
-                k1: comb(&[(1.0, &lp1), (-1.0, &ld1)]),
+                ld1: of(ld1),
+                k1: comb(&[(1.0, lp1), (-1.0, ld1)]),
                 kd: None,
-                k2: zero,
-                k1_paper: comb(&[(1.0, &lp1), (1.0, &ld1)]),
-                lp1,
+                k2: zero(),
+                k1_paper: comb(&[(1.0, lp1), (1.0, ld1)]),
+                lp1: of(lp1),
             },
             Law::PType => NormalisedLaw {
                 law: *self,
-                ld1: zero.clone(),
-                k1: lp1.clone(),
+                ld1: zero(),
+                k1: of(lp1),
                 kd: None,
-                k2: zero,
-                k1_paper: lp1.clone(),
-                lp1,
+                k2: zero(),
+                k1_paper: of(lp1),
+                lp1: of(lp1),
             },
             Law::PdType => NormalisedLaw {
                 law: *self,
-                ld1: zero.clone(),
-                k1: lp1.clone(),
-                kd: Some(ld1),
-                k2: zero,
-                k1_paper: lp1.clone(),
-                lp1,
+                ld1: zero(),
+                k1: of(lp1),
+                kd: Some(of(ld1)),
+                k2: zero(),
+                k1_paper: of(lp1),
+                lp1: of(lp1),
             },
         };
         Ok(out)
+    }
+}
+
+/// A validated gain as [`Gain::to_matrix`] would build it, read entry by entry.
+#[derive(Clone, Copy)]
+enum GainView<'a> {
+    /// `g I` (or zero).
+    Scalar(f64),
+    /// The gain's own r x m matrix.
+    Matrix(&'a Mat<f64>),
+}
+
+impl GainView<'_> {
+    fn get(&self, i: usize, j: usize) -> f64 {
+        match self {
+            GainView::Scalar(g) => {
+                if i == j {
+                    *g
+                } else {
+                    0.0
+                }
+            }
+            GainView::Matrix(k) => k[(i, j)],
+        }
     }
 }
 
@@ -109,6 +136,14 @@ pub enum Gain {
 impl Gain {
     /// The gain as an r x m matrix, validated.
     pub fn to_matrix(&self, name: &'static str, m: usize, r: usize) -> Result<Mat<f64>, CoreError> {
+        Ok(match self.checked(name, m, r)? {
+            GainView::Scalar(g) => Mat::from_fn(r, m, |i, j| if i == j { g } else { 0.0 }),
+            GainView::Matrix(k) => k.clone(),
+        })
+    }
+
+    /// The checks of [`Gain::to_matrix`], without building the matrix.
+    fn checked(&self, name: &'static str, m: usize, r: usize) -> Result<GainView<'_>, CoreError> {
         match self {
             Gain::Scalar(g) => {
                 if !g.is_finite() {
@@ -124,7 +159,7 @@ impl Gain {
                         outputs: m,
                     });
                 }
-                Ok(Mat::from_fn(r, m, |i, j| if i == j { *g } else { 0.0 }))
+                Ok(GainView::Scalar(*g))
             }
             Gain::Matrix(k) => {
                 if k.nrows() != r || k.ncols() != m {
@@ -146,7 +181,7 @@ impl Gain {
                         }
                     }
                 }
-                Ok(k.clone())
+                Ok(GainView::Matrix(k))
             }
         }
     }

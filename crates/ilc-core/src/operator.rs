@@ -49,6 +49,8 @@ pub struct Operator {
     feedthrough_inv: Mat<f64>,
     feedthrough_condition: f64,
     unit_kernel_integral: OnceLock<f64>,
+    /// sum_{j=1}^{nc-1} ||h_j K2|| of the bounds, computed on first use.
+    kappa_k2: OnceLock<f64>,
 }
 
 impl Operator {
@@ -103,6 +105,7 @@ impl Operator {
             feedthrough_inv,
             feedthrough_condition,
             unit_kernel_integral: OnceLock::new(),
+            kappa_k2: OnceLock::new(),
         })
     }
 
@@ -256,6 +259,7 @@ impl Operator {
             feedthrough: self.feedthrough.as_ref(),
             feedthrough_inv: self.feedthrough_inv.as_ref(),
             unit_kernel_integral: Some(&self.unit_kernel_integral),
+            kappa_k2: Some(&self.kappa_k2),
         }
     }
 }
