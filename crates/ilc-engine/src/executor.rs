@@ -11,9 +11,10 @@ use std::time::Instant;
 
 use faer::{Mat, Par};
 use ilc_core::{
-    run_batch_with_kernel, JobInput, JobOutcome, KernelCost, NormalisedLaw, Operator, Termination,
+    run_batch_with_kernel, JobInput, JobOutcome, KernelCost, NormalisedLaw, Operator, RunSettings,
+    Termination,
 };
-use ilc_study::{Job, Kernel, Record, Study};
+use ilc_study::{Job, Kernel, Record, Reference, Study};
 use rayon::prelude::*;
 
 use crate::cache::{OperatorCache, OperatorKey};
@@ -120,6 +121,75 @@ struct Prepared {
     job: Job,
     law: Result<NormalisedLaw, ConvertError>,
     key: Option<OperatorKey>,
+}
+
+/// The inputs the jobs of one batch share: sampled references (by reference) and converted
+/// settings and initial inputs (by run and perturbation block). Equal blocks give equal
+/// values, so sharing changes no number.
+#[derive(Default)]
+struct SharedInputs {
+    references: Vec<SharedReference>,
+    settings: Vec<SharedSettings>,
+}
+
+/// One reference of a batch and its samples (N x m).
+struct SharedReference {
+    reference: Arc<Reference>,
+    samples: Result<Mat<f64>, ConvertError>,
+}
+
+/// One (run, perturbation) block of a batch: the initial input and the ilc-core settings.
+struct SharedSettings {
+    run: Arc<ilc_study::RunSettings>,
+    perturbation: Arc<ilc_study::Perturbation>,
+    initial_input: Result<Option<Mat<f64>>, ConvertError>,
+    settings: RunSettings,
+}
+
+/// The same block: one allocation, or equal values.
+fn same<T: PartialEq>(a: &Arc<T>, b: &Arc<T>) -> bool {
+    Arc::ptr_eq(a, b) || a == b
+}
+
+impl SharedInputs {
+    /// Indices of `job`'s reference and settings, converting them on first sight.
+    fn index(&mut self, job: &Job, study: &Study, m: usize, r: usize) -> (usize, usize) {
+        let ri = match self
+            .references
+            .iter()
+            .position(|sr| same(&sr.reference, &job.reference))
+        {
+            Some(i) => i,
+            None => {
+                self.references.push(SharedReference {
+                    reference: job.reference.clone(),
+                    samples: convert::reference(job, m),
+                });
+                self.references.len() - 1
+            }
+        };
+        let si = match self
+            .settings
+            .iter()
+            .position(|ss| same(&ss.run, &job.run) && same(&ss.perturbation, &job.perturbation))
+        {
+            Some(i) => i,
+            None => {
+                self.settings.push(SharedSettings {
+                    run: job.run.clone(),
+                    perturbation: job.perturbation.clone(),
+                    initial_input: convert::initial_input(job, r),
+                    settings: convert::run_settings(
+                        job,
+                        study.output.record,
+                        &study.output.signal_trials,
+                    ),
+                });
+                self.settings.len() - 1
+            }
+        };
+        (ri, si)
+    }
 }
 
 impl<'s> Executor<'s> {
@@ -244,10 +314,14 @@ impl<'s> Executor<'s> {
             let p = self.prepare(job);
             match &p.key {
                 Some(k) => {
-                    let g = *index.entry(k.clone()).or_insert_with(|| {
-                        groups.push(Vec::new());
-                        groups.len() - 1
-                    });
+                    let g = match index.get(k) {
+                        Some(&g) => g,
+                        None => {
+                            index.insert(k.clone(), groups.len());
+                            groups.push(Vec::new());
+                            groups.len() - 1
+                        }
+                    };
                     groups[g].push(p);
                 }
                 None => rejected.push(p),
@@ -345,22 +419,27 @@ impl<'s> Executor<'s> {
             }
         };
         let (m, r) = (op.n_outputs(), op.n_inputs());
-        // Inputs of every job: reference samples, initial input, settings. A job whose
-        // inputs cannot be built becomes a failed row; the rest run together.
+        // Inputs of every job: reference samples, initial input, settings. The jobs of a
+        // batch share (plant point, dt, N), so each distinct reference is sampled once and
+        // each distinct (run, perturbation) block converted once; the jobs borrow them. A
+        // job whose inputs cannot be built becomes a failed row; the rest run together.
+        let mut shared = SharedInputs::default();
         let mut ready = Vec::with_capacity(batch.len());
         let mut out = Vec::with_capacity(batch.len());
         for p in batch {
-            let inputs = (|| {
-                let yd = convert::reference(&p.job, m)?;
-                let u1 = convert::initial_input(&p.job, r)?;
-                let settings =
-                    convert::run_settings(&p.job, study.output.record, &study.output.signal_trials);
-                Ok::<_, ConvertError>((yd, u1, settings))
-            })();
-            match (inputs, p.law) {
-                (Ok((yd, u1, settings)), Ok(law)) => ready.push((p.job, yd, u1, settings, law)),
-                (Err(e), _) | (_, Err(e)) => {
-                    let msg = e.to_string();
+            let (ri, si) = shared.index(&p.job, study, m, r);
+            let error = match (
+                &shared.references[ri].samples,
+                &shared.settings[si].initial_input,
+                &p.law,
+            ) {
+                (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => Some(e.to_string()),
+                _ => None,
+            };
+            match (error, p.law) {
+                (None, Ok(law)) => ready.push((p.job, ri, si, law)),
+                (error, _) => {
+                    let msg = error.unwrap_or_default();
                     out.push(failed(
                         p.job,
                         Termination::InvalidInput(core_error(&msg)),
@@ -372,22 +451,28 @@ impl<'s> Executor<'s> {
         if !ready.is_empty() {
             let inputs: Vec<JobInput<'_>> = ready
                 .iter()
-                .map(
-                    |(job, yd, u1, settings, law): &(Job, Mat<f64>, Option<Mat<f64>>, _, _)| {
-                        JobInput {
-                            reference: yd.as_ref(),
-                            initial_input: u1.as_ref().map(|u| u.as_ref()),
-                            x0: if job.plant.x0.iter().all(|&x| x == 0.0) {
-                                None
-                            } else {
-                                Some(&job.plant.x0)
-                            },
-                            law,
-                            settings,
-                            seed: job.seed,
-                        }
-                    },
-                )
+                .map(|(job, ri, si, law)| {
+                    let yd = shared.references[*ri].samples.as_ref();
+                    let yd = yd.expect("checked above");
+                    let SharedSettings {
+                        initial_input,
+                        settings,
+                        ..
+                    } = &shared.settings[*si];
+                    let u1 = initial_input.as_ref().expect("checked above");
+                    JobInput {
+                        reference: yd.as_ref(),
+                        initial_input: u1.as_ref().map(|u| u.as_ref()),
+                        x0: if job.plant.x0.iter().all(|&x| x == 0.0) {
+                            None
+                        } else {
+                            Some(&job.plant.x0)
+                        },
+                        law,
+                        settings,
+                        seed: job.seed,
+                    }
+                })
                 .collect();
             let kernel = kernel_for(study.kernel, op.plant(), op.n_samples());
             let mut k = kernel.instantiate(&op);
