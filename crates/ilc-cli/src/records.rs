@@ -104,21 +104,22 @@ pub fn job_record(study: &Study, layout: SignalLayout, n_norms: usize, r: &JobRe
         error: r.error.clone(),
     };
     let curve = (study.output.record != Record::Summary).then(|| {
-        let mut c = CurveRows::new(j.key.0);
+        // Trial-major errors written straight into one preallocated buffer (norm k of trial t at
+        // t * n_norms + k); a norm with fewer values than the first reads NaN, as before.
         let trials = o.curves.first().map_or(0, Vec::len);
-        let mut row = vec![f64::NAN; n_norms];
-        for t in 0..trials {
-            for (k, slot) in row.iter_mut().enumerate() {
-                *slot = o
-                    .curves
-                    .get(k)
-                    .and_then(|c| c.get(t))
-                    .copied()
-                    .unwrap_or(f64::NAN);
+        let mut errors = vec![f64::NAN; trials * n_norms];
+        if trials > 0 {
+            for (k, curve) in o.curves.iter().take(n_norms).enumerate() {
+                for (slot, &v) in errors[k..].iter_mut().step_by(n_norms).zip(curve) {
+                    *slot = v;
+                }
             }
-            c.push_trial(&row);
         }
-        c
+        CurveRows {
+            job_key: j.key.0,
+            trials: trials as u32,
+            errors,
+        }
     });
     let dt = j.sampling.dt;
     // Only trials that ran: the outcome holds a (zero) slot for every requested trial up to

@@ -3,18 +3,21 @@
 
 use std::sync::Arc;
 
-use arrow_array::builder::StringBuilder;
 use arrow_array::types::Int32Type;
 use arrow_array::{
     ArrayRef, BooleanArray, DictionaryArray, Float64Array, Int64Array, RecordBatch, StringArray,
     UInt64Array,
 };
+use arrow_buffer::{Buffer, OffsetBuffer, ScalarBuffer};
 use arrow_schema::SchemaRef;
 
 use crate::error::{Result, StoreError};
-use crate::key::job_key_hex;
+use crate::key::{job_key_hex, JobKey};
 use crate::record::{CurveRows, JobRow, SignalRows};
 use crate::schema::{SignalLayout, Table};
+
+/// Length of a key's hex text.
+const KEY_LEN: usize = 32;
 
 fn batch(table: Table, schema: &SchemaRef, columns: Vec<ArrayRef>) -> Result<RecordBatch> {
     RecordBatch::try_new(schema.clone(), columns).map_err(|source| StoreError::Arrow {
@@ -51,9 +54,7 @@ pub(crate) fn encode_jobs(
 ) -> Result<RecordBatch> {
     let f = |get: fn(&JobRow) -> Option<f64>| f64s(rows.iter().map(get));
     let mut cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(
-            rows.iter().map(|r| job_key_hex(r.job_key)),
-        )),
+        repeated_keys(Table::Jobs, rows.iter().map(|r| (r.job_key, 1)), rows.len())?,
         dict(rows.iter().map(|r| r.study.as_str())),
         dict(rows.iter().map(|r| r.plant.as_str())),
         dict(rows.iter().map(|r| r.reference.as_str())),
@@ -111,6 +112,39 @@ pub(crate) fn encode_jobs(
     batch(Table::Jobs, schema, cols)
 }
 
+/// A `job_key` column repeating each key `count` times: the hex text of a key is formatted once and
+/// the value bytes and offsets are filled directly (no per-row builder call).
+fn repeated_keys(
+    table: Table,
+    keys: impl Iterator<Item = (JobKey, usize)>,
+    total: usize,
+) -> Result<ArrayRef> {
+    if total.saturating_mul(KEY_LEN) > i32::MAX as usize {
+        return Err(StoreError::InvalidRow {
+            job_key: String::new(),
+            reason: format!("a {table} batch of {total} rows overflows the job_key column"),
+        });
+    }
+    let mut values: Vec<u8> = Vec::with_capacity(total * KEY_LEN);
+    let mut offsets: Vec<i32> = Vec::with_capacity(total + 1);
+    offsets.push(0);
+    for (key, count) in keys {
+        let hex = job_key_hex(key);
+        for _ in 0..count {
+            values.extend_from_slice(hex.as_bytes());
+            offsets.push(values.len() as i32);
+        }
+    }
+    let offsets = OffsetBuffer::new(ScalarBuffer::from(offsets));
+    match StringArray::try_new(offsets, Buffer::from_vec(values), None) {
+        Ok(keys) => Ok(Arc::new(keys)),
+        Err(source) => Err(StoreError::Arrow {
+            context: format!("building the job_key column of a {table} batch"),
+            source,
+        }),
+    }
+}
+
 /// Encode curves (each job's trials in order) against the study's `curves` schema.
 pub(crate) fn encode_curves(
     schema: &SchemaRef,
@@ -118,21 +152,22 @@ pub(crate) fn encode_curves(
     rows: &[CurveRows],
 ) -> Result<RecordBatch> {
     let total: usize = rows.iter().map(|c| c.trials as usize).sum();
-    let mut keys = StringBuilder::with_capacity(total, total * 32);
-    let mut trials = Vec::with_capacity(total);
+    let keys = repeated_keys(
+        Table::Curves,
+        rows.iter().map(|c| (c.job_key, c.trials as usize)),
+        total,
+    )?;
+    let mut trials: Vec<i64> = Vec::with_capacity(total);
     for c in rows {
-        let hex = job_key_hex(c.job_key);
-        for k in 1..=c.trials {
-            keys.append_value(&hex);
-            trials.push(i64::from(k));
-        }
+        trials.extend(1..=i64::from(c.trials));
     }
-    let mut cols: Vec<ArrayRef> = vec![Arc::new(keys.finish()), Arc::new(Int64Array::from(trials))];
+    let mut cols: Vec<ArrayRef> = vec![keys, Arc::new(Int64Array::from(trials))];
     for j in 0..n_norms {
-        let values = rows
-            .iter()
-            .flat_map(|c| c.errors.iter().skip(j).step_by(n_norms).copied());
-        cols.push(Arc::new(Float64Array::from_iter_values(values)));
+        let mut values: Vec<f64> = Vec::with_capacity(total);
+        for c in rows {
+            values.extend(c.errors.chunks_exact(n_norms).map(|trial| trial[j]));
+        }
+        cols.push(Arc::new(Float64Array::from(values)));
     }
     batch(Table::Curves, schema, cols)
 }
@@ -144,17 +179,17 @@ pub(crate) fn encode_signals(
     rows: &[SignalRows],
 ) -> Result<RecordBatch> {
     let total: usize = rows.iter().map(|s| s.t.len()).sum();
-    let mut keys = StringBuilder::with_capacity(total, total * 32);
+    let keys = repeated_keys(
+        Table::Signals,
+        rows.iter().map(|s| (s.job_key, s.t.len())),
+        total,
+    )?;
     let mut trials = Vec::with_capacity(total);
     for s in rows {
-        let hex = job_key_hex(s.job_key);
-        for _ in 0..s.t.len() {
-            keys.append_value(&hex);
-        }
         trials.extend(std::iter::repeat_n(i64::from(s.trial), s.t.len()));
     }
     let mut cols: Vec<ArrayRef> = vec![
-        Arc::new(keys.finish()),
+        keys,
         Arc::new(Int64Array::from(trials)),
         Arc::new(Float64Array::from_iter_values(
             rows.iter().flat_map(|s| s.t.iter().copied()),

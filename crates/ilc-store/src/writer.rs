@@ -56,7 +56,8 @@ pub struct WriterOptions {
     /// Rows per encoded Arrow batch.
     pub batch_rows: usize,
     /// Commit on its own once any table has this many uncommitted rows (bounds memory whatever the engine's
-    /// commit interval).
+    /// commit interval). The default is [`WriterOptions::target_part_rows`], so a part written by an
+    /// automatic commit is already final-sized and never rewritten by a merge.
     pub auto_commit_rows: usize,
     /// Part files at or above this many rows are final; smaller ones get merged.
     pub target_part_rows: u64,
@@ -67,12 +68,13 @@ pub struct WriterOptions {
 
 impl Default for WriterOptions {
     fn default() -> Self {
-        let format = PartFormat::default();
+        let target_part_rows = 1_000_000;
         Self {
-            auto_commit_rows: format.row_group_rows,
-            format,
+            // About 24 MB of pending curve values at three norms, 56 MB of SISO signal rows.
+            auto_commit_rows: target_part_rows as usize,
+            format: PartFormat::default(),
             batch_rows: 8192,
-            target_part_rows: 1_000_000,
+            target_part_rows,
             merge_fan_in: 16,
         }
     }
