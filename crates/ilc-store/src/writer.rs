@@ -56,9 +56,13 @@ pub struct WriterOptions {
     /// Rows per encoded Arrow batch.
     pub batch_rows: usize,
     /// Commit on its own once any table has this many uncommitted rows (bounds memory whatever the engine's
-    /// commit interval). The default is [`WriterOptions::target_part_rows`], so a part written by an
-    /// automatic commit is already final-sized and never rewritten by a merge.
+    /// commit interval). The default is [`WriterOptions::target_part_rows`], so a `curves` or `signals`
+    /// part written by an automatic commit is already final-sized and never rewritten by a merge.
     pub auto_commit_rows: usize,
+    /// Also commit on its own once this many jobs are uncommitted: a `jobs` row is held as a
+    /// [`JobRow`] of several hundred bytes, so jobs get a lower bound than the narrow curve and
+    /// signal rows (the default, 262,144, keeps a million-job summary study well under 1 GiB).
+    pub auto_commit_jobs: usize,
     /// Part files at or above this many rows are final; smaller ones get merged.
     pub target_part_rows: u64,
     /// Merge small part files of one size tier once there are this many (tiered merging keeps the file
@@ -72,6 +76,7 @@ impl Default for WriterOptions {
         Self {
             // About 24 MB of pending curve values at three norms, 56 MB of SISO signal rows.
             auto_commit_rows: target_part_rows as usize,
+            auto_commit_jobs: 262_144,
             format: PartFormat::default(),
             batch_rows: 8192,
             target_part_rows,
@@ -372,7 +377,7 @@ impl ResultsWriter {
     }
 
     /// Add a finished job (its rows in all tables). Commits by itself when the uncommitted rows of any table
-    /// reach [`WriterOptions::auto_commit_rows`]. A key already committed or pending is
+    /// reach [`WriterOptions::auto_commit_rows`] or the uncommitted jobs [`WriterOptions::auto_commit_jobs`]. A key already committed or pending is
     /// [`StoreError::DuplicateJob`]; a record not matching the layout is [`StoreError::InvalidRow`].
     pub fn push(&mut self, record: JobRecord) -> Result<()> {
         record.validate(&self.ctx.schemas)?;
@@ -392,10 +397,11 @@ impl ResultsWriter {
             self.pending_rows[2] += s.row_count();
             self.signals.push(s);
         }
-        if self
-            .pending_rows
-            .iter()
-            .any(|&r| r >= self.options.auto_commit_rows.max(1))
+        if self.jobs.len() >= self.options.auto_commit_jobs.max(1)
+            || self
+                .pending_rows
+                .iter()
+                .any(|&r| r >= self.options.auto_commit_rows.max(1))
         {
             self.commit()?;
         }

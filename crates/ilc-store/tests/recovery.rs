@@ -330,6 +330,26 @@ fn the_writer_commits_by_itself_when_buffers_fill() {
 }
 
 #[test]
+fn the_writer_commits_by_itself_when_enough_jobs_are_pending() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let opts = ilc_store::WriterOptions {
+        auto_commit_rows: 1_000_000,
+        auto_commit_jobs: 8,
+        ..small_options()
+    };
+    let (mut w, _) = ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, opts).unwrap();
+    for k in 0..20 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    assert_eq!(w.pending_jobs(), 4);
+    assert_eq!(w.committed_keys().len(), 16);
+    drop(w);
+    let (_w, report) = open(&dir);
+    assert_eq!(report.resumed_jobs, 16);
+}
+
+#[test]
 fn summary_counts_match_the_rows() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
