@@ -601,11 +601,19 @@ fn lambda_norm_hides_a_bad_transient() {
          {:.2} fails",
         j.rho_p_type.unwrap()
     );
+    // Monotone down to rounding level: once the norm is below 1e-12 of trial 1's (the error
+    // converges to ~1e-18..1e-24 here, where each trial's last bits decide), steps are noise.
     for (name, c) in [("lambda = 30", &lam30), ("lambda = 100", &lam100)] {
+        let floor = 1e-12 * c[0];
         assert!(
-            c.windows(2).all(|w| w[1] <= w[0]),
-            "the {name} norm of the error falls monotonically over all {} trials",
+            c.windows(2).all(|w| w[1] <= w[0] || w[0] < floor),
+            "the {name} norm of the error falls monotonically over all {} trials (down to \
+             1e-12 of trial 1's)",
             c.len()
+        );
+        assert!(
+            c[c.len() - 1] < floor,
+            "the {name} norm reaches rounding level"
         );
     }
     assert!(

@@ -245,15 +245,22 @@ impl<'s> Executor<'s> {
         let mut skipped = 0u64;
         let result = std::thread::scope(|scope| {
             let (tx, rx) = sync_channel::<(Vec<JobResult>, usize)>(2);
-            let producer = scope.spawn(move || {
+            // The planner pulls chunks from the plan on its own thread, one chunk ahead of the
+            // runner, so planning the next chunk overlaps running this one.
+            let (chunk_tx, chunk_rx) = sync_channel::<Vec<Job>>(1);
+            let planner = scope.spawn(move || {
                 let mut jobs = jobs;
                 let mut skipped = 0u64;
                 let budget = self.options.chunk_work * self.options.threads.max(1) as f64;
+                // The first chunks are smaller (1/8, 1/4, 1/2 of the budget) so the workers
+                // start early; the ramp depends only on the plan, never on timing.
+                let mut ramp = 8.0;
                 loop {
                     if stop.load(Ordering::SeqCst) {
-                        return (skipped, true);
+                        return skipped;
                     }
-                    let mut chunk = Vec::with_capacity(self.options.chunk_jobs.min(4096));
+                    let cap = (self.options.chunk_jobs as f64 / ramp).ceil().max(1.0) as usize;
+                    let mut chunk = Vec::with_capacity(cap.min(4096));
                     let mut work = 0.0;
                     for job in jobs.by_ref() {
                         if done(&job) {
@@ -262,18 +269,27 @@ impl<'s> Executor<'s> {
                         }
                         work += job_work(&job, self.study.kernel);
                         chunk.push(job);
-                        if chunk.len() == self.options.chunk_jobs || work >= budget {
+                        if chunk.len() >= cap || work * ramp >= budget {
                             break;
                         }
                     }
-                    if chunk.is_empty() {
-                        return (skipped, false);
+                    if chunk.is_empty() || chunk_tx.send(chunk).is_err() {
+                        return skipped;
+                    }
+                    ramp = (ramp / 2.0).max(1.0);
+                }
+            });
+            let producer = scope.spawn(move || {
+                for chunk in chunk_rx.iter() {
+                    if stop.load(Ordering::SeqCst) {
+                        return true;
                     }
                     let out = self.run_chunk(chunk);
                     if tx.send(out).is_err() {
-                        return (skipped, true);
+                        return true;
                     }
                 }
+                stop.load(Ordering::SeqCst)
             });
             let mut outcome = Ok(());
             for (results, batches) in rx.iter() {
@@ -294,8 +310,8 @@ impl<'s> Executor<'s> {
                 }
             }
             drop(rx);
-            let (s, stopped) = producer.join().unwrap_or((0, true));
-            skipped = s;
+            let stopped = producer.join().unwrap_or(true);
+            skipped = planner.join().unwrap_or(0);
             stats.stopped = stopped || outcome.is_err();
             outcome
         });
@@ -310,8 +326,11 @@ impl<'s> Executor<'s> {
         let mut groups: Vec<Vec<Prepared>> = Vec::new();
         let mut index: HashMap<OperatorKey, usize> = HashMap::new();
         let mut rejected = Vec::new();
-        for job in chunk {
-            let p = self.prepare(job);
+        // Converting the gains is per job and independent: on the workers.
+        let prepared: Vec<Prepared> = self
+            .pool
+            .install(|| chunk.into_par_iter().map(|job| self.prepare(job)).collect());
+        for p in prepared {
             match &p.key {
                 Some(k) => {
                     let g = match index.get(k) {
