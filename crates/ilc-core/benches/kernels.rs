@@ -103,10 +103,12 @@ fn two_threads(c: &mut Criterion) {
     group.finish();
 }
 
-/// Whole jobs through the runner (learning input, trial, norms, bookkeeping), E3, fast law,
-/// N = 201, 50 trials, curves in L1, L2 and sup: the state-space kernel on the runner's lane path
-/// and on the job-major path ([`PassesOnly`]), on one thread and on 2 threads (64 jobs per
-/// thread and call, as the engine batches them). "elem/s" is trials per second.
+/// Whole jobs through the runner (per-job setup and bounds, then per trial the learning input,
+/// the trial, the norms and the bookkeeping), E3, fast law, N = 201, curves in L1, L2 and sup:
+/// the state-space kernel on the runner's lane path and on the job-major path ([`PassesOnly`]),
+/// on one thread and on 2 threads (64 jobs per thread and call, as the engine batches them), with
+/// 50 trials per job (bench-e3) and, for the lane path, 500 (the per-job setup amortised: the
+/// per-trial rate). "elem/s" is trials per second.
 fn runner(c: &mut Criterion) {
     let mut group = c.benchmark_group("runner_trials");
     group
@@ -127,48 +129,55 @@ fn runner(c: &mut Criterion) {
     let laws: Vec<NormalisedLaw> = (0..jobs).map(law).collect();
     let op = Operator::new_structured(&plant, n, Lead::Auto, &laws[0].k2).unwrap();
     let yd = Mat::from_fn(n, 1, |i, _| (5.0 * i as f64 * 0.01).sin());
-    let settings = RunSettings {
-        max_trials: trials,
-        stop_at_tolerance: false,
-        continuous_integrals: false,
-        ..RunSettings::default()
-    };
-    let inputs: Vec<JobInput<'_>> = laws
-        .iter()
-        .map(|law| JobInput {
-            reference: yd.as_ref(),
-            initial_input: None,
-            x0: None,
-            law,
-            settings: &settings,
-            seed: 1,
-        })
-        .collect();
-    let run = |lanes: bool| {
-        if lanes {
-            let mut k = StateSpaceLanes::new(&op);
-            run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
-        } else {
-            let mut k = PassesOnly(StateSpaceLanes::new(&op));
-            run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
-        }
-    };
-    for (name, lanes) in [("lane-path", true), ("job-major", false)] {
-        group.throughput(Throughput::Elements((jobs * trials) as u64));
-        group.bench_function(BenchmarkId::new(format!("{name}/1thread"), n), |b| {
-            b.iter(|| run(lanes))
-        });
-        group.throughput(Throughput::Elements((2 * jobs * trials) as u64));
-        group.bench_function(BenchmarkId::new(format!("{name}/2threads"), n), |b| {
-            b.iter(|| {
-                std::thread::scope(|s| {
-                    let run = &run;
-                    let a = s.spawn(move || run(lanes));
-                    let b = s.spawn(move || run(lanes));
-                    (a.join().unwrap(), b.join().unwrap())
-                })
+    for trials in [trials, 10 * trials] {
+        let settings = RunSettings {
+            max_trials: trials,
+            stop_at_tolerance: false,
+            continuous_integrals: false,
+            ..RunSettings::default()
+        };
+        let inputs: Vec<JobInput<'_>> = laws
+            .iter()
+            .map(|law| JobInput {
+                reference: yd.as_ref(),
+                initial_input: None,
+                x0: None,
+                law,
+                settings: &settings,
+                seed: 1,
             })
-        });
+            .collect();
+        let run = |lanes: bool| {
+            if lanes {
+                let mut k = StateSpaceLanes::new(&op);
+                run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
+            } else {
+                let mut k = PassesOnly(StateSpaceLanes::new(&op));
+                run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
+            }
+        };
+        for (name, lanes) in [("lane-path", true), ("job-major", false)] {
+            // The 500-trial runs (per-job setup amortised) only for the lane path.
+            if trials > 50 && !lanes {
+                continue;
+            }
+            let id = |threads: &str| format!("{name}/{threads}/trials{trials}");
+            group.throughput(Throughput::Elements((jobs * trials) as u64));
+            group.bench_function(BenchmarkId::new(id("1thread"), n), |b| {
+                b.iter(|| run(lanes))
+            });
+            group.throughput(Throughput::Elements((2 * jobs * trials) as u64));
+            group.bench_function(BenchmarkId::new(id("2threads"), n), |b| {
+                b.iter(|| {
+                    std::thread::scope(|s| {
+                        let run = &run;
+                        let a = s.spawn(move || run(lanes));
+                        let b = s.spawn(move || run(lanes));
+                        (a.join().unwrap(), b.join().unwrap())
+                    })
+                })
+            });
+        }
     }
     group.finish();
 }

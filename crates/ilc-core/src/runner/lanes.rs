@@ -57,8 +57,11 @@ pub(super) fn run(
         x0: vec![0.0; op.plant().n_states()],
         amax: vec![0.0; n],
     };
-    let mut full: Option<LaneBlock<LANES>> = None;
-    let mut tail: Option<LaneBlock<TAIL_LANES>> = None;
+    // The blocks of this thread's previous batch, when they fit (a block's buffers are a few
+    // hundred kB: allocating them per batch would page-fault on every batch).
+    let (mut full, mut tail) = BLOCKS.with(|b| std::mem::take(&mut *b.borrow_mut()));
+    full = full.filter(|b| b.fits(n, m, r));
+    tail = tail.filter(|b| b.fits(n, m, r));
     let mut c0 = 0;
     while jobs.len() - c0 >= LANES {
         let blk = full.get_or_insert_with(|| LaneBlock::new(n, m, r));
@@ -72,7 +75,15 @@ pub(super) fn run(
         d.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
         c0 = c1;
     }
+    BLOCKS.with(|b| *b.borrow_mut() = (full, tail));
     states.into_iter().map(|s| s.outcome).collect()
+}
+
+/// Lane blocks kept between the batches a thread runs.
+type Blocks = (Option<LaneBlock<LANES>>, Option<LaneBlock<TAIL_LANES>>);
+
+thread_local! {
+    static BLOCKS: std::cell::RefCell<Blocks> = const { std::cell::RefCell::new((None, None)) };
 }
 
 /// Scratch shared by the blocks of one batch.

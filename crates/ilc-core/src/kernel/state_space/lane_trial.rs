@@ -231,6 +231,13 @@ impl<const W: usize> LaneBlock<W> {
         }
     }
 
+    /// Whether the buffers are sized for `n_samples` samples of an `m`-output, `r`-input plant
+    /// (a block can then be reused: [`Self::clear_lane`] and the runner's fill decide what it
+    /// holds, and every error buffer is computed before it is read).
+    pub(crate) fn fits(&self, n_samples: usize, m: usize, r: usize) -> bool {
+        self.n_samples == n_samples && self.m == m && self.u.len() == n_samples * r
+    }
+
     /// Zeroes what lane `l`'s next trials read (inputs, errors, S r, gains), so a lane whose
     /// job stopped computes zeros (never denormals or NaNs) while the block's other jobs run on.
     pub(crate) fn clear_lane(&mut self, l: usize) {
