@@ -19,7 +19,9 @@
 //! and 2 x 2 with n <= 4) are monomorphised, so their loops are fully unrolled with no bounds
 //! checks; other shapes run the same code with run-time sizes. Lanes never interact and a short
 //! last block is padded with zero lanes, so a job's arithmetic is the same whatever its
-//! neighbours and its position in the batch.
+//! neighbours and its position in the batch. The per-sample arithmetic ([`step`]) is written
+//! once: the trait's passes and the runner's whole-trial lane passes ([`lane_trial`], used for
+//! deterministic jobs, with no transposes at all) both run it.
 
 mod lane_trial;
 
