@@ -12,17 +12,8 @@ use faer::{Mat, Par};
 use ilc_core::*;
 use std::time::Duration;
 
-fn e3(n: usize) -> DiscretePlant {
-    ContinuousPlant::from_rows(
-        &[vec![-2.0, 3.0], vec![0.0, 1.0]],
-        &[vec![1.0], vec![0.0]],
-        &[vec![2.0, 0.0]],
-        &[vec![1.0]],
-    )
-    .unwrap()
-    .zoh(2.0 / (n - 1) as f64)
-    .unwrap()
-}
+mod e3_jobs;
+use e3_jobs::{e3, E3Jobs};
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("closed_loop_trial");
@@ -116,46 +107,11 @@ fn runner(c: &mut Criterion) {
         .measurement_time(Duration::from_millis(1500))
         .sample_size(10);
     let (n, jobs, trials) = (201usize, 64usize, 50usize);
-    let plant = e3(n);
-    let law = |j: usize| {
-        let gains = Gains {
-            lp1: Gain::Scalar(0.6 * j as f64 / jobs as f64),
-            ld1: Gain::Scalar(0.1),
-            lp2: Gain::Scalar(0.2),
-            ld2: Gain::Scalar(0.1),
-        };
-        Law::Fast.normalise(&gains, 1, 1).unwrap()
-    };
-    let laws: Vec<NormalisedLaw> = (0..jobs).map(law).collect();
-    let op = Operator::new_structured(&plant, n, Lead::Auto, &laws[0].k2).unwrap();
-    let yd = Mat::from_fn(n, 1, |i, _| (5.0 * i as f64 * 0.01).sin());
+    let set = E3Jobs::new(n, jobs);
     for trials in [trials, 10 * trials] {
-        let settings = RunSettings {
-            max_trials: trials,
-            stop_at_tolerance: false,
-            continuous_integrals: false,
-            ..RunSettings::default()
-        };
-        let inputs: Vec<JobInput<'_>> = laws
-            .iter()
-            .map(|law| JobInput {
-                reference: yd.as_ref(),
-                initial_input: None,
-                x0: None,
-                law,
-                settings: &settings,
-                seed: 1,
-            })
-            .collect();
-        let run = |lanes: bool| {
-            if lanes {
-                let mut k = StateSpaceLanes::new(&op);
-                run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
-            } else {
-                let mut k = PassesOnly(StateSpaceLanes::new(&op));
-                run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq)
-            }
-        };
+        let settings = E3Jobs::settings(trials);
+        let inputs = set.inputs(&settings);
+        let run = |lanes: bool| set.run(&inputs, lanes);
         for (name, lanes) in [("lane-path", true), ("job-major", false)] {
             // The 500-trial runs (per-job setup amortised) only for the lane path.
             if trials > 50 && !lanes {

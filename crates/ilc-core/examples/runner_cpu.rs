@@ -5,10 +5,16 @@
 //!
 //! `cargo run --release -p ilc-core --example runner_cpu [calls]`
 
-use faer::{Mat, Par};
-use ilc_core::*;
+use ilc_core::Bounds;
 
+#[path = "../benches/e3_jobs/mod.rs"]
+mod e3_jobs;
+use e3_jobs::E3Jobs;
+
+/// This thread's on-CPU nanoseconds. The yield first makes the kernel bring the figure up to
+/// date (it is otherwise only updated at scheduler ticks and switches).
 fn cpu_ns() -> u64 {
+    std::thread::yield_now();
     std::fs::read_to_string("/proc/thread-self/schedstat")
         .ok()
         .and_then(|s| s.split_whitespace().next()?.parse().ok())
@@ -21,45 +27,9 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(40);
     let (n, jobs, trials) = (201usize, 64usize, 50usize);
-    let plant = ContinuousPlant::from_rows(
-        &[vec![-2.0, 3.0], vec![0.0, 1.0]],
-        &[vec![1.0], vec![0.0]],
-        &[vec![2.0, 0.0]],
-        &[vec![1.0]],
-    )
-    .unwrap()
-    .zoh(0.01)
-    .unwrap();
-    let laws: Vec<NormalisedLaw> = (0..jobs)
-        .map(|j| {
-            let gains = Gains {
-                lp1: Gain::Scalar(0.6 * j as f64 / jobs as f64),
-                ld1: Gain::Scalar(0.1),
-                lp2: Gain::Scalar(0.2),
-                ld2: Gain::Scalar(0.1),
-            };
-            Law::Fast.normalise(&gains, 1, 1).unwrap()
-        })
-        .collect();
-    let op = Operator::new_structured(&plant, n, Lead::Auto, &laws[0].k2).unwrap();
-    let yd = Mat::from_fn(n, 1, |i, _| (5.0 * i as f64 * 0.01).sin());
-    let settings = RunSettings {
-        max_trials: trials,
-        stop_at_tolerance: false,
-        continuous_integrals: false,
-        ..RunSettings::default()
-    };
-    let inputs: Vec<JobInput<'_>> = laws
-        .iter()
-        .map(|law| JobInput {
-            reference: yd.as_ref(),
-            initial_input: None,
-            x0: None,
-            law,
-            settings: &settings,
-            seed: 1,
-        })
-        .collect();
+    let set = E3Jobs::new(n, jobs);
+    let settings = E3Jobs::settings(trials);
+    let inputs = set.inputs(&settings);
     let per_trial = |f: &mut dyn FnMut()| {
         f();
         let t0 = cpu_ns();
@@ -69,16 +39,14 @@ fn main() {
         (cpu_ns() - t0) as f64 / (calls * jobs * trials) as f64
     };
     let lanes = per_trial(&mut || {
-        let mut k = StateSpaceLanes::new(&op);
-        std::hint::black_box(run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq));
+        std::hint::black_box(set.run(&inputs, true));
     });
     let major = per_trial(&mut || {
-        let mut k = PassesOnly(StateSpaceLanes::new(&op));
-        std::hint::black_box(run_batch_with_kernel(&op, &inputs, &mut k, Par::Seq));
+        std::hint::black_box(set.run(&inputs, false));
     });
     let bounds = per_trial(&mut || {
-        for law in &laws {
-            std::hint::black_box(Bounds::compute(&op, law, false));
+        for law in &set.laws {
+            std::hint::black_box(Bounds::compute(&set.op, law, false));
         }
     });
     println!(

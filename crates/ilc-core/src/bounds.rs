@@ -221,44 +221,61 @@ impl Bounds {
         };
         let (rho_2, q0) = rho_2_of(&law.k1);
         let (rho_2_paper, _) = rho_2_of(&law.k1_paper);
-        let ratio = |num: f64, den: f64| if den > 0.0 { num / den } else { f64::INFINITY };
-        let rho_bar = ratio(rho_1 + rho_2, rho_minus);
-        let rho_bar_paper = ratio(rho_1 + rho_2_paper, rho_minus_paper);
-
         let lambda_condition =
             inf_norm(identity_minus(mul(hat(0), law.lp1.as_ref()).as_ref()).as_ref());
-        let rho_p_type = lambda_condition + kappa_of(law.lp1.as_ref());
-        let rho_pd = (law.law == Law::PdType).then_some(rho_2);
-
         let p0 = mul(hat(0), law.ld1.as_ref());
         let spectral_radius = spectral_radius(
             op.feedthrough,
             identity_minus(q0.as_ref()).as_ref(),
             p0.as_ref(),
         );
+        Self::assemble(
+            law,
+            Discrete {
+                lead: lam,
+                kappa_k2,
+                kappa_k1,
+                kappa_ld1,
+                kappa_lp1: kappa_of(law.lp1.as_ref()),
+                rho_minus,
+                rho_minus_paper,
+                rho_1,
+                rho_2,
+                rho_2_paper,
+                lambda_condition,
+                spectral_radius,
+            },
+        )
+    }
 
+    /// The bounds from the discrete quantities of either path: the ratios rho_bar, the
+    /// theorem's condition, the P-type and PD-type conditions (continuous integrals `None`).
+    fn assemble(law: &NormalisedLaw, d: Discrete) -> Self {
+        let ratio = |num: f64, den: f64| if den > 0.0 { num / den } else { f64::INFINITY };
+        let rho_bar = ratio(d.rho_1 + d.rho_2, d.rho_minus);
+        let rho_bar_paper = ratio(d.rho_1 + d.rho_2_paper, d.rho_minus_paper);
         Self {
-            lead: lam,
-            kappa_k2,
-            kappa_k1,
-            kappa_ld1,
-            rho_minus,
-            rho_minus_paper,
-            rho_1,
-            rho_2,
-            rho_2_paper,
+            lead: d.lead,
+            kappa_k2: d.kappa_k2,
+            kappa_k1: d.kappa_k1,
+            kappa_ld1: d.kappa_ld1,
+            rho_minus: d.rho_minus,
+            rho_minus_paper: d.rho_minus_paper,
+            rho_1: d.rho_1,
+            rho_2: d.rho_2,
+            rho_2_paper: d.rho_2_paper,
             rho_bar,
             rho_bar_paper,
-            theorem_holds: rho_minus > 0.0 && rho_bar < 1.0,
-            theorem_holds_paper: rho_minus_paper > 0.0 && rho_bar_paper < 1.0,
-            rho_p_type,
-            lambda_condition,
-            rho_pd,
+            theorem_holds: d.rho_minus > 0.0 && rho_bar < 1.0,
+            theorem_holds_paper: d.rho_minus_paper > 0.0 && rho_bar_paper < 1.0,
+            rho_p_type: d.lambda_condition + d.kappa_lp1,
+            lambda_condition: d.lambda_condition,
+            rho_pd: (law.law == Law::PdType).then_some(d.rho_2),
             pd_note2_continuous: None,
             kappa_k2_continuous: None,
             kappa_k1_continuous: None,
             kappa_ld1_continuous: None,
-            spectral_radius,
+            spectral_radius: d.spectral_radius,
         }
     }
 
@@ -325,36 +342,25 @@ impl Bounds {
         let q0 = h0 * ka;
         let rho_2 = (1.0 - q0).abs() + tail;
         let rho_2_paper = (1.0 - h0 * kap).abs() + tail_paper;
-        let ratio = |num: f64, den: f64| if den > 0.0 { num / den } else { f64::INFINITY };
-        let rho_bar = ratio(rho_1 + rho_2, rho_minus);
-        let rho_bar_paper = ratio(rho_1 + rho_2_paper, rho_minus_paper);
         let lambda_condition = (1.0 - h0 * lp1).abs();
-        let rho_p_type = lambda_condition + kappa_lp1;
-        let rho_pd = (law.law == Law::PdType).then_some(rho_2);
         let spectral_radius = quadratic_max_root(op.feedthrough[(0, 0)], 1.0 - q0, p0);
-        Self {
-            lead: lam,
-            kappa_k2,
-            kappa_k1,
-            kappa_ld1,
-            rho_minus,
-            rho_minus_paper,
-            rho_1,
-            rho_2,
-            rho_2_paper,
-            rho_bar,
-            rho_bar_paper,
-            theorem_holds: rho_minus > 0.0 && rho_bar < 1.0,
-            theorem_holds_paper: rho_minus_paper > 0.0 && rho_bar_paper < 1.0,
-            rho_p_type,
-            lambda_condition,
-            rho_pd,
-            pd_note2_continuous: None,
-            kappa_k2_continuous: None,
-            kappa_k1_continuous: None,
-            kappa_ld1_continuous: None,
-            spectral_radius,
-        }
+        Self::assemble(
+            law,
+            Discrete {
+                lead: lam,
+                kappa_k2,
+                kappa_k1,
+                kappa_ld1,
+                kappa_lp1,
+                rho_minus,
+                rho_minus_paper,
+                rho_1,
+                rho_2,
+                rho_2_paper,
+                lambda_condition,
+                spectral_radius,
+            },
+        )
     }
 
     /// Adds the continuous integrals when the plant came from [`crate::ContinuousPlant::zoh`].
@@ -412,6 +418,23 @@ fn siso_markov<'a>(op: &BoundsData<'a>, law: &NormalisedLaw) -> Option<&'a [f64]
         .try_as_col_major()
         .map(|c| c.as_slice())
         .filter(|h| h.len() > op.lead)
+}
+
+/// The discrete quantities both bound paths compute; [`Bounds::assemble`] derives the rest.
+struct Discrete {
+    lead: usize,
+    kappa_k2: f64,
+    kappa_k1: f64,
+    kappa_ld1: f64,
+    /// sum_{j>=1} ||ĥ_j Lp1||, for the P-type condition.
+    kappa_lp1: f64,
+    rho_minus: f64,
+    rho_minus_paper: f64,
+    rho_1: f64,
+    rho_2: f64,
+    rho_2_paper: f64,
+    lambda_condition: f64,
+    spectral_radius: f64,
 }
 
 /// ||h k + h2 k2||_inf for small blocks, without allocating (`extra` = (h2, k2)).

@@ -215,6 +215,29 @@ pub struct TrialSignals {
     pub e: Mat<f64>,
 }
 
+impl TrialSignals {
+    /// Fills the trial's signals from its true error and input, given by their sample-major row
+    /// index (i m + a, i r + k); y = yd - e.
+    pub(crate) fn fill(
+        &mut self,
+        reference: MatRef<'_, f64>,
+        e: impl Fn(usize) -> f64,
+        u: impl Fn(usize) -> f64,
+    ) {
+        let (n, m, r) = (self.e.nrows(), self.e.ncols(), self.u.ncols());
+        for i in 0..n {
+            for a in 0..m {
+                let ei = e(i * m + a);
+                self.e[(i, a)] = ei;
+                self.y[(i, a)] = reference[(i, a)] - ei;
+            }
+            for k in 0..r {
+                self.u[(i, k)] = u(i * r + k);
+            }
+        }
+    }
+}
+
 /// Everything a job reports (ilc-math.md §6).
 #[derive(Debug, Clone, PartialEq)]
 pub struct JobOutcome {
@@ -742,7 +765,7 @@ impl<'j, 'a> Batch<'j, 'a> {
     /// Evaluates the trial just computed in `e_new` for every active column, applies the
     /// stop rules, rotates the error buffers and removes stopped jobs from the batch.
     fn after_trial(&mut self, trial: usize) {
-        let (n, m, r, lam, dt) = (self.n, self.m, self.r, self.lam, self.dt);
+        let (n, m, lam, dt) = (self.n, self.m, self.lam, self.dt);
         let mut c = 0;
         // Rotate first: e_prev <- e_cur, e_cur <- e_new (the measured errors).
         std::mem::swap(&mut self.e_prev, &mut self.e_cur);
@@ -768,16 +791,7 @@ impl<'j, 'a> Batch<'j, 'a> {
             let st = &mut self.states[ji];
             // Requested signals.
             if let Some(sig) = st.outcome.signals.iter_mut().find(|t| t.trial == trial) {
-                for i in 0..n {
-                    for a in 0..m {
-                        let e = etrue[i * m + a];
-                        sig.e[(i, a)] = e;
-                        sig.y[(i, a)] = job.reference[(i, a)] - e;
-                    }
-                    for k in 0..r {
-                        sig.u[(i, k)] = ucol[i * r + k];
-                    }
-                }
+                sig.fill(job.reference, |row| etrue[row], |row| ucol[row]);
             }
             let u_finite = ucol.iter().all(|x| x.is_finite());
             let mut norms = Maxima {

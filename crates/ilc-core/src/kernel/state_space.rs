@@ -23,10 +23,6 @@
 //! once: the trait's passes and the runner's whole-trial lane passes ([`lane_trial`], used for
 //! deterministic jobs, with no transposes at all) both run it.
 
-mod lane_trial;
-
-pub(crate) use lane_trial::{LaneBlock, LaneLaw};
-
 use super::TrialKernel;
 use crate::operator::Operator;
 use faer::{MatMut, MatRef, Par};
@@ -223,51 +219,60 @@ fn block_body<const W: usize>(
     scatter(&ws.e, pass.base, c0, width, out);
 }
 
-/// Generates [`block_body`] compiled with a target feature enabled.
-macro_rules! block_with_feature {
-    ($name:ident, $feature:literal) => {
-        /// [`block_body`] compiled with this instruction set enabled.
-        ///
-        /// # Safety
-        /// The CPU must support the feature (checked by [`Isa::detect`]).
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $feature)]
-        unsafe fn $name<const W: usize>(
-            k: &Coefficients,
-            ws: &mut Workspace<W>,
-            pass: Pass<'_>,
-            out: MatMut<'_, f64>,
-            c0: usize,
-            width: usize,
-        ) {
-            block_body(k, ws, pass, out, c0, width)
+/// Defines `fn $entry<const W: usize>(isa: Isa, args..)`, which runs the `#[inline(always)]`
+/// function `$body` compiled for the instruction set `isa` (detected by [`Isa::detect`]): the
+/// one place the vector paths are compiled and chosen, for the kernel's passes and the runner's
+/// lane trials alike.
+macro_rules! isa_dispatch {
+    ($(#[$doc:meta])* fn $entry:ident => $body:ident ($($arg:ident: $ty:ty),* $(,)?)) => {
+        $(#[$doc])*
+        fn $entry<const W: usize>(isa: Isa, $($arg: $ty),*) {
+            /// `$body` compiled with AVX2 and FMA.
+            ///
+            /// # Safety
+            /// The CPU must support both (checked by [`Isa::detect`]).
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2<const W: usize>($($arg: $ty),*) {
+                $body::<W>($($arg),*)
+            }
+            /// `$body` compiled with AVX-512F and FMA.
+            ///
+            /// # Safety
+            /// As for `avx2`.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,fma")]
+            unsafe fn avx512<const W: usize>($($arg: $ty),*) {
+                $body::<W>($($arg),*)
+            }
+            match isa {
+                Isa::Baseline => $body::<W>($($arg),*),
+                // SAFETY: `Isa::detect` saw the features on this CPU.
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx2 => unsafe { avx2::<W>($($arg),*) },
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx512 => unsafe { avx512::<W>($($arg),*) },
+            }
         }
     };
 }
 
-block_with_feature!(block_avx2, "avx2,fma");
-block_with_feature!(block_avx512, "avx512f,fma");
+isa_dispatch!(
+    /// [`block_body`] on the widest instruction set the CPU has.
+    fn block => block_body(
+        k: &Coefficients,
+        ws: &mut Workspace<W>,
+        pass: Pass<'_>,
+        out: MatMut<'_, f64>,
+        c0: usize,
+        width: usize,
+    )
+);
 
-/// [`block_body`] on the widest instruction set the CPU has.
-fn block<const W: usize>(
-    k: &Coefficients,
-    isa: Isa,
-    ws: &mut Workspace<W>,
-    pass: Pass<'_>,
-    out: MatMut<'_, f64>,
-    c0: usize,
-    width: usize,
-) {
-    match isa {
-        Isa::Baseline => block_body(k, ws, pass, out, c0, width),
-        // SAFETY: `Isa::detect` saw the feature on this CPU.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { block_avx2(k, ws, pass, out, c0, width) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { block_avx512(k, ws, pass, out, c0, width) },
-    }
-}
+mod lane_trial;
+
+pub(crate) use lane_trial::{LaneBlock, LaneLaw};
 
 /// The state-space lane kernel (see the module docs). Holds the plant's matrices flattened
 /// row-major and lane workspaces; allocation-free after the first call for a horizon.
@@ -669,12 +674,12 @@ impl StateSpaceLanes {
         let j = out.ncols();
         let mut c0 = 0;
         while j - c0 >= LANES {
-            block(k, isa, &mut self.full, pass, out.as_mut(), c0, LANES);
+            block(isa, k, &mut self.full, pass, out.as_mut(), c0, LANES);
             c0 += LANES;
         }
         while c0 < j {
             let width = TAIL_LANES.min(j - c0);
-            block(k, isa, &mut self.tail, pass, out.as_mut(), c0, width);
+            block(isa, k, &mut self.tail, pass, out.as_mut(), c0, width);
             c0 += width;
         }
     }
@@ -754,10 +759,8 @@ mod tests {
         DiscretePlant::new(a, b, c, d, 0.01).unwrap()
     }
 
-    /// Every instruction-set path this CPU has, every monomorphised shape and the run-time
-    /// fallback, full and tail blocks: bit-identical to the baseline path.
-    #[test]
-    fn every_isa_path_gives_the_same_bits() {
+    /// Every instruction-set path this CPU can run, the baseline first.
+    fn isa_paths() -> Vec<Isa> {
         let mut paths = vec![Isa::Baseline];
         #[cfg(target_arch = "x86_64")]
         {
@@ -769,6 +772,79 @@ mod tests {
                 paths.push(Isa::Avx512);
             }
         }
+        paths
+    }
+
+    /// The runner's lane trials (trial 1, then closed-loop trials with every learning switch)
+    /// on every instruction-set path this CPU has: errors, inputs and norm sums bit-identical to
+    /// the baseline path, for monomorphised and run-time shapes.
+    #[test]
+    fn lane_trials_give_the_same_bits_on_every_isa_path() {
+        let paths = isa_paths();
+        for (n, m, r, lam) in [(2, 1, 1, 0), (3, 2, 2, 1), (5, 1, 1, 2), (3, 2, 1, 0)] {
+            let p = plant(n, m, r);
+            let n_samples = 29;
+            let k2 = Mat::from_fn(r, m, |i, j| 0.1 + 0.05 * noise(i * 7 + j));
+            let op = Operator::new_structured(&p, n_samples, Lead::Fixed(lam), &k2).unwrap();
+            let run = |isa: Isa| {
+                let mut k = StateSpaceLanes::new(&op);
+                k.isa = isa;
+                let mut blk = LaneBlock::<LANES>::new(n_samples, m, r);
+                let mut c = 0;
+                let mut next = |scale: f64| {
+                    c += 1;
+                    scale * noise(9_000_000 + c)
+                };
+                for row in blk.r.iter_mut().chain(blk.u.iter_mut()) {
+                    row.iter_mut().for_each(|x| *x = next(1.0));
+                }
+                for row in blk.k1.iter_mut().chain(&mut blk.ld1).chain(&mut blk.kd) {
+                    row.iter_mut().for_each(|x| *x = next(0.3));
+                }
+                let mut seen = Vec::new();
+                let mut record = |blk: &LaneBlock<LANES>| {
+                    for row in blk.e_new.iter().chain(&blk.u) {
+                        seen.extend(row.iter().map(|x| x.to_bits()));
+                    }
+                    for l in 0..LANES {
+                        let s = blk.sums(l, true, lam);
+                        seen.extend(
+                            [s.l1, s.l2, s.sup, blk.uncontrollable_sup(l)].map(f64::to_bits),
+                        );
+                    }
+                };
+                k.lane_first(&mut blk, lam);
+                record(&blk);
+                for (use_prev, prev_is_cur, has_kd) in [
+                    (true, true, false),
+                    (true, false, true),
+                    (false, false, false),
+                ] {
+                    blk.rotate();
+                    let law = LaneLaw {
+                        lam,
+                        use_prev,
+                        prev_is_cur,
+                        has_kd,
+                    };
+                    k.lane_next(&mut blk, law);
+                    record(&blk);
+                }
+                seen
+            };
+            let want = run(Isa::Baseline);
+            assert!(want.iter().any(|&b| f64::from_bits(b).abs() > 1e-3));
+            for &isa in &paths[1..] {
+                assert_eq!(run(isa), want, "{isa:?}, shape ({n}, {m}, {r}), lead {lam}");
+            }
+        }
+    }
+
+    /// Every instruction-set path this CPU has, every monomorphised shape and the run-time
+    /// fallback, full and tail blocks: bit-identical to the baseline path.
+    #[test]
+    fn every_isa_path_gives_the_same_bits() {
+        let paths = isa_paths();
         eprintln!("instruction-set paths on this CPU: {paths:?}");
         let jobs = LANES + TAIL_LANES + 3;
         for (n, m, r) in [

@@ -115,17 +115,7 @@ impl Driver<'_> {
         let (lam, dt, rm) = (self.lam, op.dt(), r * m);
         for l in 0..W {
             let Some((job, st)) = jobs.get(l).zip(states.get(l)) else {
-                for buf in [
-                    &mut blk.r,
-                    &mut blk.u,
-                    &mut blk.ld1,
-                    &mut blk.k1,
-                    &mut blk.kd,
-                ] {
-                    for row in buf.iter_mut() {
-                        row[l] = 0.0;
-                    }
-                }
+                blk.clear_inputs(l);
                 continue;
             };
             for (k, x) in self.x0.iter_mut().enumerate() {
@@ -160,16 +150,7 @@ impl Driver<'_> {
                 }
                 let (job, st) = (jobs[l], &mut states[l]);
                 if let Some(sig) = st.outcome.signals.iter_mut().find(|t| t.trial == trial) {
-                    for i in 0..n {
-                        for a in 0..m {
-                            let e = blk.e_new[i * m + a][l];
-                            sig.e[(i, a)] = e;
-                            sig.y[(i, a)] = job.reference[(i, a)] - e;
-                        }
-                        for k in 0..r {
-                            sig.u[(i, k)] = blk.u[i * r + k][l];
-                        }
-                    }
+                    sig.fill(job.reference, |row| blk.e_new[row][l], |row| blk.u[row][l]);
                 }
                 let u_finite = blk.inputs_finite(l);
                 let mut norms = LaneNorms {

@@ -241,19 +241,32 @@ impl<const W: usize> LaneBlock<W> {
     /// Zeroes what lane `l`'s next trials read (inputs, errors, S r, gains), so a lane whose
     /// job stopped computes zeros (never denormals or NaNs) while the block's other jobs run on.
     pub(crate) fn clear_lane(&mut self, l: usize) {
-        for buf in [
-            &mut self.u,
-            &mut self.e_prev,
-            &mut self.e_cur,
-            &mut self.sr,
-            &mut self.ld1,
-            &mut self.k1,
-            &mut self.kd,
-        ] {
-            for row in buf.iter_mut() {
-                row[l] = 0.0;
-            }
-        }
+        zero_lane(
+            l,
+            [
+                &mut self.u,
+                &mut self.e_prev,
+                &mut self.e_cur,
+                &mut self.sr,
+                &mut self.ld1,
+                &mut self.k1,
+                &mut self.kd,
+            ],
+        );
+    }
+
+    /// Zeroes lane `l`'s reference term, initial input and gains: a lane without a job.
+    pub(crate) fn clear_inputs(&mut self, l: usize) {
+        zero_lane(
+            l,
+            [
+                &mut self.r,
+                &mut self.u,
+                &mut self.ld1,
+                &mut self.k1,
+                &mut self.kd,
+            ],
+        );
     }
 
     /// e_{k-1} <- e_k <- e_{k+1}, before the next trial.
@@ -305,6 +318,15 @@ impl<const W: usize> LaneBlock<W> {
                 a = if x > a || x.is_nan() { x } else { a };
             }
             *o = a;
+        }
+    }
+}
+
+/// Sets lane `l` of every row of `bufs` to zero.
+fn zero_lane<const W: usize, const B: usize>(l: usize, bufs: [&mut Vec<[f64; W]>; B]) {
+    for buf in bufs {
+        for row in buf.iter_mut() {
+            row[l] = 0.0;
         }
     }
 }
@@ -527,46 +549,21 @@ fn run<S: Shape, const W: usize>(
     }
 }
 
-/// Generates [`body`] compiled with a target feature enabled.
-macro_rules! body_with_feature {
-    ($name:ident, $feature:literal) => {
-        /// [`body`] compiled with this instruction set enabled.
-        ///
-        /// # Safety
-        /// The CPU must support the feature (checked by [`Isa::detect`]).
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $feature)]
-        unsafe fn $name<const W: usize>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which) {
-            body(k, blk, which)
-        }
-    };
-}
-
-body_with_feature!(body_avx2, "avx2,fma");
-body_with_feature!(body_avx512, "avx512f,fma");
+isa_dispatch!(
+    /// [`body`] on the widest instruction set the CPU has.
+    fn dispatch => body(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which)
+);
 
 impl StateSpaceLanes {
-    fn lane_dispatch<const W: usize>(&self, blk: &mut LaneBlock<W>, which: Which) {
-        match self.isa {
-            Isa::Baseline => body(&self.k, blk, which),
-            // SAFETY: `Isa::detect` saw the feature on this CPU.
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { body_avx2(&self.k, blk, which) },
-            // SAFETY: as above.
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { body_avx512(&self.k, blk, which) },
-        }
-    }
-
     /// Trial 1 of a lane block from its `r` and `u` (u_1): S r, e_1 = r - G u_1 into `e_new`,
     /// its norm sums and input check (lead `lam`).
     pub(crate) fn lane_first<const W: usize>(&self, blk: &mut LaneBlock<W>, lam: usize) {
-        self.lane_dispatch(blk, Which::First { lam })
+        dispatch(self.isa, &self.k, blk, Which::First { lam })
     }
 
     /// The next trial of a lane block (after [`LaneBlock::rotate`]): e_{k+1} into `e_new`,
     /// u_{k+1} into `u`, norm sums and input check.
     pub(crate) fn lane_next<const W: usize>(&self, blk: &mut LaneBlock<W>, law: LaneLaw) {
-        self.lane_dispatch(blk, Which::Next(law))
+        dispatch(self.isa, &self.k, blk, Which::Next(law))
     }
 }
