@@ -13,6 +13,9 @@ use clap::{Parser, Subcommand};
 
 use crate::exit::{classify, Exit};
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Large parameter studies of iterative learning control.
 #[derive(Debug, Parser)]
 #[command(name = "ilc-sweep", version, about, long_about = None)]
