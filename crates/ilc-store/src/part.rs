@@ -7,10 +7,14 @@ use std::path::{Path, PathBuf};
 use arrow_array::RecordBatch;
 use arrow_schema::{DataType, SchemaRef};
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_writer::{
+    compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory,
+};
 use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::{KeyValue, SortingColumn};
 use parquet::file::properties::WriterProperties;
+use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::types::ColumnPath;
 
 use arrow_array::cast::AsArray;
@@ -150,6 +154,21 @@ impl PartWriter {
         self.rows
     }
 
+    /// The same file, written row group by row group from column chunks encoded elsewhere
+    /// ([`encode_row_group`], e.g. on other threads): nothing has been written to it yet.
+    pub(crate) fn into_row_groups(self) -> Result<RowGroupPart> {
+        let (writer, factory) = self
+            .writer
+            .into_serialized_writer()
+            .map_err(pq_err(&self.path))?;
+        Ok(RowGroupPart {
+            path: self.path,
+            writer,
+            factory,
+            rows: 0,
+        })
+    }
+
     /// Write the footer and fsync; returns (rows, bytes). The file is complete and durable afterwards.
     pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
         self.writer.finish().map_err(pq_err(&self.path))?;
@@ -158,6 +177,78 @@ impl PartWriter {
         let bytes = file.metadata().map_err(io_err("stat", &self.path))?.len();
         Ok((self.rows, bytes))
     }
+}
+
+/// A part file written from row groups encoded separately: the same properties, schema and
+/// footer as [`PartWriter`], so the file is byte for byte the one [`PartWriter`] writes from
+/// the same batches cut at the same row-group boundaries.
+pub(crate) struct RowGroupPart {
+    path: PathBuf,
+    writer: SerializedFileWriter<File>,
+    factory: ArrowRowGroupWriterFactory,
+    rows: u64,
+}
+
+impl RowGroupPart {
+    /// Fresh column writers for row group `index` (to be filled by [`encode_row_group`]).
+    pub(crate) fn column_writers(&self, index: usize) -> Result<Vec<ArrowColumnWriter>> {
+        self.factory
+            .create_column_writers(index)
+            .map_err(pq_err(&self.path))
+    }
+
+    /// Append the next row group (`rows` rows) from its encoded column chunks.
+    pub(crate) fn append(&mut self, chunks: Vec<ArrowColumnChunk>, rows: u64) -> Result<()> {
+        let mut group = self.writer.next_row_group().map_err(pq_err(&self.path))?;
+        for chunk in chunks {
+            chunk
+                .append_to_row_group(&mut group)
+                .map_err(pq_err(&self.path))?;
+        }
+        group.close().map_err(pq_err(&self.path))?;
+        self.rows += rows;
+        Ok(())
+    }
+
+    /// Write the footer and fsync; returns (rows, bytes), as [`PartWriter::finish`].
+    pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
+        self.writer.finish().map_err(pq_err(&self.path))?;
+        let file = self.writer.inner();
+        file.sync_all().map_err(io_err("fsync", &self.path))?;
+        let bytes = file.metadata().map_err(io_err("stat", &self.path))?.len();
+        Ok((self.rows, bytes))
+    }
+}
+
+/// Encodes the batches of one row group into `writers` (from [`RowGroupPart::column_writers`])
+/// exactly as the Arrow writer does (leaves of each column in schema order), and closes them.
+pub(crate) fn encode_row_group(
+    schema: &SchemaRef,
+    mut writers: Vec<ArrowColumnWriter>,
+    batches: impl Iterator<Item = Result<RecordBatch>>,
+    path: &Path,
+    table: Table,
+) -> Result<Vec<ArrowColumnChunk>> {
+    for batch in batches {
+        let batch = batch?;
+        let mut leaf_writers = writers.iter_mut();
+        for (field, column) in schema.fields().iter().zip(batch.columns()) {
+            for leaf in compute_leaves(field, column).map_err(pq_err(path))? {
+                let Some(w) = leaf_writers.next() else {
+                    return Err(StoreError::BadPart {
+                        path: path.to_path_buf(),
+                        table: table.name(),
+                        reason: "writing: more leaf columns than column writers".to_string(),
+                    });
+                };
+                w.write(&leaf).map_err(pq_err(path))?;
+            }
+        }
+    }
+    writers
+        .into_iter()
+        .map(|w| w.close().map_err(pq_err(path)))
+        .collect()
 }
 
 /// Open a part file for reading, checking its columns against `expected` (names and types, in order).

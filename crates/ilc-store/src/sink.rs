@@ -1,15 +1,22 @@
-//! Writing sorted records into part files: a [`PartSink`] encodes records in batches, writes them under
-//! temporary names and, when asked, starts a new file at a job boundary once a file is big enough. The
-//! resulting [`StagedPart`]s are complete and fsynced but not yet committed; the caller commits them by
-//! writing the manifest and then publishes them (renames to their final names).
+//! Writing sorted records into part files. A commit lays each table's records out as one file
+//! ([`plan_part`]) and [`write_planned`] encodes the row groups of all of them on every core; a
+//! merge streams records through a [`PartSink`], which encodes them in batches and starts a new
+//! file at a job boundary once a file is big enough. Both write under temporary names; the
+//! resulting [`StagedPart`]s are complete and fsynced but not yet committed: the caller commits
+//! them by writing the manifest and then publishes them (renames to their final names).
 
+use std::collections::VecDeque;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use parquet::arrow::arrow_writer::ArrowColumnChunk;
 
 use crate::error::Result;
 use crate::key::JobKey;
 use crate::layout::{fsync_dir, part_name, remove_file, rename, table_dir, writer_staging_dir};
 use crate::manifest::PartEntry;
-use crate::part::{FileMeta, PartFormat, PartWriter};
+use crate::part::{encode_row_group, FileMeta, PartFormat, PartWriter, RowGroupPart};
 use crate::rows::TableRow;
 use crate::schema::{Table, TableSchemas};
 
@@ -125,35 +132,6 @@ impl<'a, T: TableRow> PartSink<'a, T> {
         Ok(())
     }
 
-    /// Write sorted records straight from a slice into one file (no copies), then finish.
-    pub(crate) fn write_slice(mut self, rows: &[T]) -> Result<Vec<StagedPart>> {
-        if rows.is_empty() {
-            return self.finish();
-        }
-        self.open_next()?;
-        let mut start = 0;
-        let mut chunk_rows = 0;
-        for (i, row) in rows.iter().enumerate() {
-            let key = row.sort_key().0;
-            if self.last_key != Some(key) {
-                if let Some(c) = self.current.as_mut() {
-                    c.jobs += 1;
-                }
-                self.last_key = Some(key);
-            }
-            chunk_rows += row.row_count();
-            if chunk_rows >= self.ctx.batch_rows || i + 1 == rows.len() {
-                let batch = T::encode(&self.ctx.schemas, &rows[start..=i])?;
-                if let Some(c) = self.current.as_mut() {
-                    c.writer.write(&batch)?;
-                }
-                start = i + 1;
-                chunk_rows = 0;
-            }
-        }
-        self.finish()
-    }
-
     /// Finish the last file; returns every file written (empty if no record was pushed).
     pub(crate) fn finish(mut self) -> Result<Vec<StagedPart>> {
         self.flush()?;
@@ -225,5 +203,311 @@ impl<T: TableRow> Drop for PartSink<'_, T> {
             drop(c);
             let _ = remove_file(&tmp);
         }
+    }
+}
+
+/// Encoding of one row group of a [`PlannedPart`], run on any thread.
+type RowGroupTask<'a> = Box<dyn FnOnce() -> Result<Vec<ArrowColumnChunk>> + Send + 'a>;
+
+/// One table's sorted records laid out as one part file: the file (created, still empty), and
+/// one encoding task per row group, cut where the Arrow writer would cut them.
+pub(crate) struct PlannedPart<'a> {
+    table: Table,
+    file: RowGroupPart,
+    name: String,
+    jobs: u64,
+    /// Rows of each row group, in file order.
+    group_rows: Vec<u64>,
+    tasks: Vec<RowGroupTask<'a>>,
+    tmp: PathBuf,
+}
+
+impl PlannedPart<'_> {
+    /// Removes the (still empty) file of a part that will not be written.
+    pub(crate) fn abandon(self) {
+        drop(self.file);
+        let _ = remove_file(&self.tmp);
+    }
+}
+
+/// Lays out already-sorted `rows` as one part file (none if there are no rows): the same
+/// batches as [`PartSink`] (records gathered until a batch has `batch_rows` rows),
+/// cut into row groups of `row_group_rows` rows, so [`write_planned`] writes the same bytes as
+/// pushing the records through a one-file [`PartSink`] (tested below).
+pub(crate) fn plan_part<'a, T: TableRow + Sync>(
+    ctx: &'a WriteCtx,
+    dir: &Path,
+    next_part: &mut u64,
+    rows: &'a [T],
+) -> Result<Option<PlannedPart<'a>>> {
+    if rows.is_empty() {
+        return Ok(None);
+    }
+    // Batches of records, each with its row count, and the number of distinct jobs.
+    let mut batches: Vec<(Range<usize>, usize)> = Vec::new();
+    let (mut start, mut batch_rows, mut jobs) = (0, 0, 0u64);
+    let mut last_key = None;
+    for (i, row) in rows.iter().enumerate() {
+        let key = row.sort_key().0;
+        if last_key != Some(key) {
+            jobs += 1;
+            last_key = Some(key);
+        }
+        batch_rows += row.row_count();
+        if batch_rows >= ctx.batch_rows || i + 1 == rows.len() {
+            batches.push((start..i + 1, batch_rows));
+            start = i + 1;
+            batch_rows = 0;
+        }
+    }
+    // Row groups: pieces (batch, first row, rows) up to row_group_rows rows each.
+    let group_max = ctx.format.row_group_rows.max(1);
+    let mut groups: Vec<Vec<(Range<usize>, usize, usize)>> = vec![Vec::new()];
+    let mut group_rows: Vec<u64> = vec![0];
+    for (range, n) in batches {
+        let mut offset = 0;
+        while offset < n {
+            let filled = *group_rows.last().unwrap_or(&0) as usize;
+            if filled == group_max {
+                groups.push(Vec::new());
+                group_rows.push(0);
+                continue;
+            }
+            let take = (n - offset).min(group_max - filled);
+            if let (Some(g), Some(r)) = (groups.last_mut(), group_rows.last_mut()) {
+                g.push((range.clone(), offset, take));
+                *r += take as u64;
+            }
+            offset += take;
+        }
+    }
+    let name = part_name(&ctx.writer, *next_part);
+    *next_part += 1;
+    let tmp = writer_staging_dir(dir, &ctx.writer).join(&name);
+    let file = PartWriter::create(
+        tmp.clone(),
+        ctx.schemas.get(T::TABLE),
+        &ctx.format,
+        &ctx.meta,
+        T::TABLE,
+    )?
+    .into_row_groups()?;
+    let mut tasks: Vec<RowGroupTask<'a>> = Vec::with_capacity(groups.len());
+    for (index, pieces) in groups.into_iter().enumerate() {
+        let writers = file.column_writers(index)?;
+        let path = tmp.clone();
+        tasks.push(Box::new(move || {
+            let schema = ctx.schemas.get(T::TABLE);
+            let batches = pieces.into_iter().map(|(range, offset, take)| {
+                let batch = T::encode(&ctx.schemas, &rows[range])?;
+                Ok(if offset == 0 && take == batch.num_rows() {
+                    batch
+                } else {
+                    batch.slice(offset, take)
+                })
+            });
+            encode_row_group(schema, writers, batches, &path, T::TABLE)
+        }));
+    }
+    Ok(Some(PlannedPart {
+        table: T::TABLE,
+        file,
+        name,
+        jobs,
+        group_rows,
+        tasks,
+        tmp,
+    }))
+}
+
+/// Writes planned part files: the row groups of all of them are encoded at once on up to
+/// `threads` threads (the encoding is most of a commit's work), then each file is assembled in
+/// order, footed and fsynced. On an error every file is removed and the error returned.
+pub(crate) fn write_planned(
+    ctx: &WriteCtx,
+    dir: &Path,
+    planned: Vec<PlannedPart<'_>>,
+    threads: usize,
+) -> Result<Vec<StagedPart>> {
+    let mut files = Vec::with_capacity(planned.len());
+    let mut tasks = Vec::new();
+    for p in planned {
+        tasks.extend(p.tasks);
+        files.push((p.table, p.file, p.name, p.jobs, p.group_rows, p.tmp));
+    }
+    let mut chunks = run_tasks(tasks, threads).into_iter();
+    let mut staged: Vec<StagedPart> = Vec::with_capacity(files.len());
+    let mut pending: Vec<PathBuf> = files.iter().map(|f| f.5.clone()).collect();
+    let result = (|| -> Result<()> {
+        for (table, mut file, name, jobs, group_rows, tmp) in files {
+            for rows in group_rows {
+                let encoded = chunks.next().unwrap_or_else(|| Ok(Vec::new()))?;
+                file.append(encoded, rows)?;
+            }
+            let (rows, bytes) = file.finish()?;
+            pending.retain(|p| p != &tmp);
+            staged.push(StagedPart {
+                table,
+                path: table_dir(dir, table).join(&name),
+                tmp,
+                entry: PartEntry {
+                    file: name,
+                    rows,
+                    bytes,
+                    jobs,
+                    tool_version: ctx.meta.tool_version.clone(),
+                },
+            });
+        }
+        Ok(())
+    })();
+    match result {
+        Ok(()) => Ok(staged),
+        Err(e) => {
+            discard(&staged);
+            for p in pending {
+                let _ = remove_file(&p);
+            }
+            Err(e)
+        }
+    }
+}
+
+/// Runs `tasks` on up to `threads` scoped threads (in the caller's thread when one suffices);
+/// results in task order.
+fn run_tasks<R: Send>(tasks: Vec<Box<dyn FnOnce() -> R + Send + '_>>, threads: usize) -> Vec<R> {
+    let n = tasks.len();
+    let threads = threads.min(n);
+    if threads <= 1 {
+        return tasks.into_iter().map(|t| t()).collect();
+    }
+    let queue = Mutex::new(tasks.into_iter().enumerate().collect::<VecDeque<_>>());
+    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..n).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| loop {
+                let next = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front();
+                let Some((i, task)) = next else { break };
+                let r = task();
+                results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .map(|r| r.expect("every task ran to completion"))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::CurveRows;
+    use crate::schema::{NormSet, SignalLayout};
+
+    fn ctx(row_group_rows: usize, batch_rows: usize) -> WriteCtx {
+        let norms = NormSet::new(["l2", "linf"]).unwrap();
+        WriteCtx {
+            schemas: TableSchemas::new(
+                norms,
+                SignalLayout {
+                    outputs: 1,
+                    inputs: 1,
+                },
+            ),
+            format: PartFormat {
+                row_group_rows,
+                zstd_level: 1,
+            },
+            meta: FileMeta {
+                study_text: "[study]".into(),
+                study_hash: "00".into(),
+                tool_version: "test".into(),
+            },
+            batch_rows,
+            writer: crate::layout::MAIN_WRITER.to_string(),
+        }
+    }
+
+    /// Sorted curves of `jobs` jobs with 0..=12 trials each.
+    fn curves(jobs: u64) -> Vec<CurveRows> {
+        (0..jobs)
+            .map(|j| {
+                let trials = ((j * 7) % 13) as u32;
+                CurveRows {
+                    job_key: u128::from(j) * 0x1_0000_0001,
+                    trials,
+                    errors: (0..trials * 2)
+                        .map(|i| (j as f64 + 1.0) / f64::from(i + 1))
+                        .collect(),
+                }
+            })
+            .collect()
+    }
+
+    fn staging(dir: &Path) {
+        std::fs::create_dir_all(writer_staging_dir(dir, crate::layout::MAIN_WRITER)).unwrap();
+    }
+
+    /// The parallel commit path writes exactly the bytes of the streaming sink, whatever the
+    /// thread count, with row groups cut inside batches and inside jobs.
+    #[test]
+    fn planned_parts_are_the_bytes_of_the_streaming_sink() {
+        let rows = curves(60);
+        for (row_group_rows, batch_rows) in [(37, 10), (5, 64), (1000, 7), (50, 50)] {
+            let c = ctx(row_group_rows, batch_rows);
+            let root = tempfile::tempdir().unwrap();
+            let streamed_dir = root.path().join("streamed");
+            staging(&streamed_dir);
+            let mut next = 1;
+            let mut sink = PartSink::<CurveRows>::new(&c, &streamed_dir, &mut next, u64::MAX);
+            for r in &rows {
+                sink.push(r.clone()).unwrap();
+            }
+            let streamed = sink.finish().unwrap();
+            assert_eq!(streamed.len(), 1);
+            let expected = std::fs::read(&streamed[0].tmp).unwrap();
+            let meta = parquet::file::reader::SerializedFileReader::new(
+                std::fs::File::open(&streamed[0].tmp).unwrap(),
+            )
+            .unwrap();
+            let groups = parquet::file::reader::FileReader::metadata(&meta).num_row_groups();
+            let total: u64 = rows.iter().map(|r| u64::from(r.trials)).sum();
+            assert_eq!(groups as u64, total.div_ceil(row_group_rows as u64));
+            for threads in [1, 2, 3] {
+                let dir = root.path().join(format!("planned-{threads}"));
+                staging(&dir);
+                let mut next = 1;
+                let planned = plan_part(&c, &dir, &mut next, &rows).unwrap().unwrap();
+                let staged = write_planned(&c, &dir, vec![planned], threads).unwrap();
+                assert_eq!(next, 2);
+                assert_eq!(staged.len(), 1);
+                assert_eq!(staged[0].entry.rows, streamed[0].entry.rows);
+                assert_eq!(staged[0].entry.jobs, streamed[0].entry.jobs);
+                assert_eq!(staged[0].entry.bytes, streamed[0].entry.bytes);
+                let got = std::fs::read(&staged[0].tmp).unwrap();
+                assert!(
+                    got == expected,
+                    "row groups of {row_group_rows}, batches of {batch_rows}, {threads} threads: \
+                     the files differ"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn no_rows_plan_no_file() {
+        let c = ctx(10, 10);
+        let root = tempfile::tempdir().unwrap();
+        staging(root.path());
+        let mut next = 4;
+        assert!(plan_part::<CurveRows>(&c, root.path(), &mut next, &[])
+            .unwrap()
+            .is_none());
+        assert_eq!(next, 4);
+        let staged = write_planned(&c, root.path(), Vec::new(), 2).unwrap();
+        assert!(staged.is_empty());
     }
 }

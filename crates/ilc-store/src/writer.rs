@@ -20,7 +20,7 @@ use crate::part::{FileMeta, PartFormat};
 use crate::record::{CurveRows, JobRecord, JobRow, SignalRows};
 use crate::rows::TableRow;
 use crate::schema::{NormSet, SignalLayout, Table, TableSchemas, SCHEMA_VERSION};
-use crate::sink::{discard, publish, sync_staging, PartSink, StagedPart, WriteCtx};
+use crate::sink::{discard, plan_part, publish, sync_staging, write_planned, StagedPart, WriteCtx};
 
 /// What a run writes: the study (canonical text and its hash, both from ilc-study), the tool version, and
 /// the study's table layout.
@@ -68,6 +68,9 @@ pub struct WriterOptions {
     /// Merge small part files of one size tier once there are this many (tiered merging keeps the file
     /// count logarithmic in the number of commits).
     pub merge_fan_in: usize,
+    /// Threads that encode a commit's row groups (0: one per core). The files are the same
+    /// whatever the count.
+    pub encode_threads: usize,
 }
 
 impl Default for WriterOptions {
@@ -81,6 +84,7 @@ impl Default for WriterOptions {
             batch_rows: 8192,
             target_part_rows,
             merge_fan_in: 16,
+            encode_threads: 0,
         }
     }
 }
@@ -426,32 +430,35 @@ impl ResultsWriter {
         self.curves.sort_unstable_by_key(|c| c.job_key);
         self.signals.sort_unstable_by_key(|s| (s.job_key, s.trial));
         let mut next_part = self.manifest.next_part;
-        let mut staged: Vec<StagedPart> = Vec::new();
-        let written = (|| -> Result<()> {
-            staged.extend(write_sorted(
-                &self.ctx,
-                &self.dir,
-                &mut next_part,
-                &self.jobs,
-            )?);
-            staged.extend(write_sorted(
-                &self.ctx,
-                &self.dir,
-                &mut next_part,
-                &self.curves,
-            )?);
-            staged.extend(write_sorted(
-                &self.ctx,
-                &self.dir,
-                &mut next_part,
-                &self.signals,
-            )?);
-            Ok(())
-        })();
-        if let Err(e) = written {
-            discard(&staged);
-            return Err(e);
-        }
+        let threads = match self.options.encode_threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        };
+        let staged: Vec<StagedPart> = (|| -> Result<Vec<StagedPart>> {
+            let (ctx, dir) = (&self.ctx, self.dir.as_path());
+            let planned = [
+                plan_part(ctx, dir, &mut next_part, &self.jobs),
+                plan_part(ctx, dir, &mut next_part, &self.curves),
+                plan_part(ctx, dir, &mut next_part, &self.signals),
+            ];
+            // Planning creates the files: remove those created if a later one fails.
+            let mut ok = Vec::new();
+            let mut failed = None;
+            for p in planned {
+                match p {
+                    Ok(Some(p)) => ok.push(p),
+                    Ok(None) => {}
+                    Err(e) => failed = failed.or(Some(e)),
+                }
+            }
+            if let Some(e) = failed {
+                for p in ok {
+                    p.abandon();
+                }
+                return Err(e);
+            }
+            write_planned(ctx, dir, ok, threads)
+        })()?;
         let mut next = self.manifest.clone();
         next.generation += 1;
         next.next_part = next_part;
@@ -528,16 +535,6 @@ impl ResultsWriter {
         }
         Ok(self.manifest.clone())
     }
-}
-
-/// Write already-sorted records of one table as one part file (none if there are no records).
-fn write_sorted<T: TableRow>(
-    ctx: &WriteCtx,
-    dir: &Path,
-    next_part: &mut u64,
-    rows: &[T],
-) -> Result<Vec<StagedPart>> {
-    PartSink::<T>::new(ctx, dir, next_part, u64::MAX).write_slice(rows)
 }
 
 /// Refuse to resume a folder written for another study or layout.
