@@ -13,6 +13,9 @@ use clap::{Parser, Subcommand};
 
 use crate::exit::{classify, Exit};
 
+/// mimalloc instead of the system allocator: per-job records and the commit's buffers are many
+/// short-lived allocations (malloc and free were ~10% of bench-e3's CPU and ~35% of a
+/// million-job summary sweep's with glibc; see benches/README.md).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
