@@ -72,6 +72,7 @@ pub fn classify(err: &anyhow::Error) -> Exit {
                 | StoreError::WritersDisagree { .. }
                 | StoreError::FreshNeedsMainWriter { .. }
                 | StoreError::BadWriterId { .. } => Exit::BadInput,
+                StoreError::Internal { .. } => Exit::Internal,
                 _ => Exit::Io,
             };
         }

@@ -191,6 +191,12 @@ pub enum StoreError {
         /// The rejected text.
         value: String,
     },
+    /// A broken invariant of the writer itself (a bug, not a user error): nothing was committed.
+    #[error("internal error while writing part files: {what}; nothing was committed, please report this")]
+    Internal {
+        /// What went wrong.
+        what: String,
+    },
     /// A row pushed by the engine is inconsistent with the folder's layout.
     #[error("job {job_key}: {reason}")]
     InvalidRow {

@@ -235,10 +235,11 @@ pub(crate) fn encode_row_group(
         for (field, column) in schema.fields().iter().zip(batch.columns()) {
             for leaf in compute_leaves(field, column).map_err(pq_err(path))? {
                 let Some(w) = leaf_writers.next() else {
-                    return Err(StoreError::BadPart {
-                        path: path.to_path_buf(),
-                        table: table.name(),
-                        reason: "writing: more leaf columns than column writers".to_string(),
+                    return Err(StoreError::Internal {
+                        what: format!(
+                            "{}: more leaf columns than column writers in the {table} table",
+                            path.display()
+                        ),
                     });
                 };
                 w.write(&leaf).map_err(pq_err(path))?;

@@ -12,7 +12,7 @@ use std::sync::Mutex;
 
 use parquet::arrow::arrow_writer::ArrowColumnChunk;
 
-use crate::error::Result;
+use crate::error::{Result, StoreError};
 use crate::key::JobKey;
 use crate::layout::{fsync_dir, part_name, remove_file, rename, table_dir, writer_staging_dir};
 use crate::manifest::PartEntry;
@@ -341,7 +341,11 @@ pub(crate) fn write_planned(
     let result = (|| -> Result<()> {
         for (table, mut file, name, jobs, group_rows, tmp) in files {
             for rows in group_rows {
-                let encoded = chunks.next().unwrap_or_else(|| Ok(Vec::new()))?;
+                let encoded = chunks.next().unwrap_or_else(|| {
+                    Err(StoreError::Internal {
+                        what: format!("{}: a row group was not encoded", tmp.display()),
+                    })
+                })?;
                 file.append(encoded, rows)?;
             }
             let (rows, bytes) = file.finish()?;
