@@ -3,7 +3,7 @@
 //! 64 jobs x 50 trials per call, curves in L1, L2 and sup; the state-space kernel on the lane
 //! path and on the job-major path, and the bounds alone.
 //!
-//! `cargo run --release -p ilc-core --example runner_cpu [calls]`
+//! `cargo run --release -p ilc-core --example runner_cpu [calls] [N]` (N samples, default 201)
 
 use ilc_core::Bounds;
 
@@ -26,7 +26,11 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(40);
-    let (n, jobs, trials) = (201usize, 64usize, 50usize);
+    let n: usize = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(201);
+    let (jobs, trials) = (64usize, 50usize);
     let set = E3Jobs::new(n, jobs);
     let settings = E3Jobs::settings(trials);
     let inputs = set.inputs(&settings);

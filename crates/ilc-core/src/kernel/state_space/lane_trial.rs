@@ -399,6 +399,8 @@ fn next<S: Shape, const W: usize>(
     let eprev: &[[f64; W]] = if law.prev_is_cur { e_cur } else { e_prev };
     let (ld1, k1, kd) = (&ld1[..ni * m], &k1[..ni * m], &kd[..ni * m]);
     let k2 = &k.k2[..ni * m];
+    // The input sum lives in a local (registers), not in `acc`, through the sample loop.
+    let mut u_sum = zero;
     for i in 0..n {
         // w(i) = u_k(i) + the learning terms, formed in locals.
         for kk in 0..ni {
@@ -451,9 +453,10 @@ fn next<S: Shape, const W: usize>(
                 axpy(&mut s, k2[kk * m + a], &e[a]);
             }
             u[i * ni + kk] = s;
-            acc.add_input(&s);
+            u_sum = add(&u_sum, &s);
         }
     }
+    acc.u_sum = u_sum;
     acc.add_trial(sh, &e_new[..n * m], n, lam);
 }
 
