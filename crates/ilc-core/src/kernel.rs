@@ -64,6 +64,13 @@ pub trait TrialKernel {
         par: Par,
     );
 
+    /// Whether deterministic jobs should also run the stacked pass (`e = S r - T w` from
+    /// `[w; r]`) rather than `sr - T w`: true for the state-space kernel, whose recursion reads
+    /// r as cheaply as S r and then gives its lane path's arithmetic (the same bits).
+    fn prefers_stacked(&self) -> bool {
+        false
+    }
+
     /// The state-space lane kernel behind this kernel, if it is one. The runner then keeps
     /// deterministic jobs in lanes for all their trials, which gives the same bits as the
     /// passes above with less work.
@@ -117,6 +124,10 @@ impl<K: TrialKernel> TrialKernel for PassesOnly<K> {
         par: Par,
     ) {
         self.0.closed_loop_stacked(op, wr, e, par)
+    }
+
+    fn prefers_stacked(&self) -> bool {
+        self.0.prefers_stacked()
     }
 }
 

@@ -386,7 +386,10 @@ pub fn run_batch_with_kernel(
         };
         let results = match lane_path {
             Some((ss, sw)) => lanes::run(op, ss, &members, sw, kernel.name()),
-            None => Batch::new(op, members, raw, kernel.name()).run(op, kernel, par),
+            None => {
+                let stacked = raw || kernel.prefers_stacked();
+                Batch::new(op, members, raw, stacked, kernel.name()).run(op, kernel, par)
+            }
         };
         for (i, r) in group.into_iter().zip(results) {
             out[i] = Some(r);
@@ -512,14 +515,20 @@ struct Batch<'j, 'a> {
     lam: usize,
     dt: f64,
     raw: bool,
+    /// `wr` stacks [w; r] and trials run the kernel's stacked pass (always for `raw`; for
+    /// deterministic jobs when the kernel prefers it, with r filled once).
+    stacked: bool,
+    /// Whether the CPU has FMA (the learning input and the next input are fused
+    /// multiply-adds, one instruction each with it).
+    fma: bool,
     /// Inputs u_k (N r x J).
     u: Mat<f64>,
     e_prev: Mat<f64>,
     e_cur: Mat<f64>,
     e_new: Mat<f64>,
-    /// [w; r] (raw) or w alone.
+    /// [w; r] (stacked) or w alone.
     wr: Mat<f64>,
-    /// Constant S r term (deterministic jobs).
+    /// Constant S r term (not stacked).
     sr: Mat<f64>,
     /// Measurement noise of the current trial (raw with noise only).
     noise: Mat<f64>,
@@ -535,7 +544,13 @@ struct Batch<'j, 'a> {
 }
 
 impl<'j, 'a> Batch<'j, 'a> {
-    fn new(op: &Operator, jobs: Vec<&'j JobInput<'a>>, raw: bool, kernel: &'static str) -> Self {
+    fn new(
+        op: &Operator,
+        jobs: Vec<&'j JobInput<'a>>,
+        raw: bool,
+        stacked: bool,
+        kernel: &'static str,
+    ) -> Self {
         let n = op.n_samples();
         let m = op.n_outputs();
         let r = op.n_inputs();
@@ -554,12 +569,14 @@ impl<'j, 'a> Batch<'j, 'a> {
             lam,
             dt: op.dt(),
             raw,
+            stacked,
+            fma: has_fma(),
             u: Mat::zeros(n * r, j),
             e_prev: Mat::zeros(n * m, j),
             e_cur: Mat::zeros(n * m, j),
             e_new: Mat::zeros(n * m, j),
-            wr: Mat::zeros(n * r + if raw { n * m } else { 0 }, j),
-            sr: Mat::zeros(if raw { 0 } else { n * m }, j),
+            wr: Mat::zeros(n * r + if stacked { n * m } else { 0 }, j),
+            sr: Mat::zeros(if stacked { 0 } else { n * m }, j),
             noise: Mat::zeros(if raw && any_noise { n * m } else { 0 }, j),
             etrue: vec![0.0; n * m],
             amax: vec![0.0; n],
@@ -620,9 +637,16 @@ impl<'j, 'a> Batch<'j, 'a> {
             }
             self.fill_reference(op, c, false);
         }
-        if !self.raw {
+        if !self.stacked {
             // The reference term is constant over trials: S r once per job.
             kernel.apply_s(op, self.e_new.as_ref(), self.sr.as_mut(), par);
+        } else if !self.raw {
+            // Constant r below w, once (columns move with their job when jobs leave).
+            let rows = self.wr.nrows();
+            self.wr
+                .as_mut()
+                .subrows_mut(nr, rows - nr)
+                .copy_from(self.e_new.as_ref());
         }
         // e_1 = r - G u_1: e_new already holds r, so copy it to e_cur and run the kernel.
         self.e_cur.as_mut().copy_from(self.e_new.as_ref());
@@ -649,7 +673,7 @@ impl<'j, 'a> Batch<'j, 'a> {
                     self.fill_reference(op, c, true);
                 }
             }
-            if self.raw {
+            if self.stacked {
                 kernel.closed_loop_stacked(
                     op,
                     self.wr.as_ref().subcols(0, j),
@@ -665,29 +689,19 @@ impl<'j, 'a> Batch<'j, 'a> {
                     par,
                 );
             }
-            // u_{k+1} = w + K2 e_{k+1} (K2 flattened row-major once per run).
-            let k2 = &k2_flat;
+            // u_{k+1} = w + K2 e_{k+1} (K2 flattened row-major once per run), fused
+            // multiply-adds in the recursion's order.
             for c in 0..j {
-                let w = &self.wr.col_as_slice(c)[..nr];
-                let e = self.e_new.col_as_slice(c);
-                let u = self.u.col_as_slice_mut(c);
-                if m == 1 && r == 1 {
-                    let g = k2[0];
-                    for ((ui, wi), ei) in u.iter_mut().zip(w).zip(e) {
-                        *ui = wi + g * ei;
-                    }
-                    continue;
-                }
-                for i in 0..n {
-                    let ei = &e[i * m..(i + 1) * m];
-                    for k in 0..r {
-                        let mut s = w[i * r + k];
-                        for (a, ea) in ei.iter().enumerate() {
-                            s += k2[k * m + a] * ea;
-                        }
-                        u[i * r + k] = s;
-                    }
-                }
+                next_inputs(
+                    self.fma,
+                    n,
+                    m,
+                    r,
+                    &k2_flat,
+                    &self.wr.col_as_slice(c)[..nr],
+                    self.e_new.col_as_slice(c),
+                    self.u.col_as_slice_mut(c),
+                );
             }
             self.after_trial(trial);
         }
@@ -712,54 +726,9 @@ impl<'j, 'a> Batch<'j, 'a> {
         let g = &self.states[ji].gains;
         let rm = r * m;
         let (ld1, k1, kd) = (&g[..rm], &g[rm..2 * rm], &g[2 * rm..]);
-        let has_kd = !kd.is_empty();
         let w = &mut self.wr.col_as_slice_mut(c)[..n * r];
-        w.copy_from_slice(u);
-        if m == 1 && r == 1 {
-            let (l, k, d) = (ld1[0], k1[0], if has_kd { kd[0] } else { 0.0 });
-            for (i, wi) in w.iter_mut().enumerate().take(n - lam) {
-                let src = i + lam;
-                let ek = ecur[src];
-                let mut s = k * ek;
-                if use_prev {
-                    s += l * eprev[src];
-                }
-                if has_kd {
-                    let before = if src > 0 { ecur[src - 1] } else { 0.0 };
-                    s += d * (ek - before);
-                }
-                *wi += s;
-            }
-            return;
-        }
-        for i in 0..n - lam {
-            let src = i + lam;
-            let ec = &ecur[src * m..(src + 1) * m];
-            let ep = &eprev[src * m..(src + 1) * m];
-            for k in 0..r {
-                let row = k * m;
-                let mut s = 0.0;
-                for a in 0..m {
-                    s += k1[row + a] * ec[a];
-                }
-                if use_prev {
-                    for a in 0..m {
-                        s += ld1[row + a] * ep[a];
-                    }
-                }
-                if has_kd {
-                    for a in 0..m {
-                        let before = if src > 0 {
-                            ecur[(src - 1) * m + a]
-                        } else {
-                            0.0
-                        };
-                        s += kd[row + a] * (ec[a] - before);
-                    }
-                }
-                w[i * r + k] += s;
-            }
-        }
+        let gains = LearningGains { ld1, k1, kd };
+        learn(self.fma, n, m, r, lam, gains, u, ecur, eprev, use_prev, w);
     }
 
     /// Evaluates the trial just computed in `e_new` for every active column, applies the
@@ -991,6 +960,194 @@ impl JobState {
         // Trials after this one never run: drop their (preallocated) signal buffers.
         out.signals.retain(|sig| sig.trial <= trial);
     }
+}
+
+/// Whether this CPU runs `f64::mul_add` as one instruction.
+fn has_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        true
+    }
+}
+
+/// One job's row-major r x m learning gains: Ld1, K1 and Kd / dt (empty without a PD term).
+#[derive(Clone, Copy)]
+struct LearningGains<'g> {
+    ld1: &'g [f64],
+    k1: &'g [f64],
+    kd: &'g [f64],
+}
+
+/// w = u_k + K1 e_k + Ld1 e_{k-1} + Kd (e_k(i) - e_k(i - 1)), each sample led by lam, as a
+/// chain of fused multiply-adds from u_k(i) (the lane path's order, so both paths give the same
+/// bits); the last lam samples keep w = u_k.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn learn_body(
+    n: usize,
+    m: usize,
+    r: usize,
+    lam: usize,
+    g: LearningGains<'_>,
+    u: &[f64],
+    ecur: &[f64],
+    eprev: &[f64],
+    use_prev: bool,
+    w: &mut [f64],
+) {
+    let has_kd = !g.kd.is_empty();
+    w.copy_from_slice(&u[..n * r]);
+    if m == 1 && r == 1 {
+        // The same chain with scalar gains (the common case, kept a tight loop).
+        let (k, l, d) = (g.k1[0], g.ld1[0], if has_kd { g.kd[0] } else { 0.0 });
+        for (i, wi) in w.iter_mut().enumerate().take(n - lam) {
+            let src = i + lam;
+            let ek = ecur[src];
+            let mut s = k.mul_add(ek, *wi);
+            if use_prev {
+                s = l.mul_add(eprev[src], s);
+            }
+            if has_kd {
+                let before = if src > 0 { ecur[src - 1] } else { 0.0 };
+                s = d.mul_add(ek - before, s);
+            }
+            *wi = s;
+        }
+        return;
+    }
+    for i in 0..n - lam {
+        let src = i + lam;
+        let ec = &ecur[src * m..(src + 1) * m];
+        let ep = &eprev[src * m..(src + 1) * m];
+        for k in 0..r {
+            let row = k * m;
+            let mut s = w[i * r + k];
+            for (&gain, &x) in g.k1[row..row + m].iter().zip(ec) {
+                s = gain.mul_add(x, s);
+            }
+            if use_prev {
+                for (&gain, &x) in g.ld1[row..row + m].iter().zip(ep) {
+                    s = gain.mul_add(x, s);
+                }
+            }
+            if has_kd {
+                for a in 0..m {
+                    let before = if src > 0 {
+                        ecur[(src - 1) * m + a]
+                    } else {
+                        0.0
+                    };
+                    s = g.kd[row + a].mul_add(ec[a] - before, s);
+                }
+            }
+            w[i * r + k] = s;
+        }
+    }
+}
+
+/// u_{k+1} = w + K2 e_{k+1}, a fused multiply-add chain per input from w (the recursion's
+/// order: [`crate::kernel::StateSpaceLanes`] forms the plant input the same way).
+#[inline(always)]
+fn next_inputs_body(n: usize, m: usize, r: usize, k2: &[f64], w: &[f64], e: &[f64], u: &mut [f64]) {
+    if m == 1 && r == 1 {
+        let g = k2[0];
+        for ((ui, wi), ei) in u.iter_mut().zip(&w[..n]).zip(e) {
+            *ui = g.mul_add(*ei, *wi);
+        }
+        return;
+    }
+    for i in 0..n {
+        let ei = &e[i * m..(i + 1) * m];
+        for k in 0..r {
+            let mut s = w[i * r + k];
+            for (a, ea) in ei.iter().enumerate() {
+                s = k2[k * m + a].mul_add(*ea, s);
+            }
+            u[i * r + k] = s;
+        }
+    }
+}
+
+/// [`learn_body`], compiled with FMA when the CPU has it (`mul_add` is otherwise a library
+/// call: correct, slower).
+#[allow(clippy::too_many_arguments)]
+fn learn(
+    fma: bool,
+    n: usize,
+    m: usize,
+    r: usize,
+    lam: usize,
+    g: LearningGains<'_>,
+    u: &[f64],
+    ecur: &[f64],
+    eprev: &[f64],
+    use_prev: bool,
+    w: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "fma")]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn with_fma(
+            n: usize,
+            m: usize,
+            r: usize,
+            lam: usize,
+            g: LearningGains<'_>,
+            u: &[f64],
+            ecur: &[f64],
+            eprev: &[f64],
+            use_prev: bool,
+            w: &mut [f64],
+        ) {
+            learn_body(n, m, r, lam, g, u, ecur, eprev, use_prev, w)
+        }
+        if fma {
+            // SAFETY: `fma` comes from `has_fma`, which saw the feature on this CPU.
+            return unsafe { with_fma(n, m, r, lam, g, u, ecur, eprev, use_prev, w) };
+        }
+    }
+    let _ = fma;
+    learn_body(n, m, r, lam, g, u, ecur, eprev, use_prev, w)
+}
+
+/// [`next_inputs_body`], compiled with FMA when the CPU has it.
+#[allow(clippy::too_many_arguments)]
+fn next_inputs(
+    fma: bool,
+    n: usize,
+    m: usize,
+    r: usize,
+    k2: &[f64],
+    w: &[f64],
+    e: &[f64],
+    u: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "fma")]
+        unsafe fn with_fma(
+            n: usize,
+            m: usize,
+            r: usize,
+            k2: &[f64],
+            w: &[f64],
+            e: &[f64],
+            u: &mut [f64],
+        ) {
+            next_inputs_body(n, m, r, k2, w, e, u)
+        }
+        if fma {
+            // SAFETY: as in `learn`.
+            return unsafe { with_fma(n, m, r, k2, w, e, u) };
+        }
+    }
+    let _ = fma;
+    next_inputs_body(n, m, r, k2, w, e, u)
 }
 
 fn new_state(op: &Operator, job: &JobInput<'_>, kernel: &'static str) -> JobState {

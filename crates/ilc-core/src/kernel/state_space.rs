@@ -430,14 +430,6 @@ fn scatter<const W: usize>(
     }
 }
 
-/// `acc[l] += g * x[l]` for every lane.
-#[inline(always)]
-fn axpy<const W: usize>(acc: &mut [f64; W], g: f64, x: &[f64; W]) {
-    for l in 0..W {
-        acc[l] += g * x[l];
-    }
-}
-
 /// `acc[l] + g * x[l]` rounded once (a fused multiply-add) for every lane: the recursion's
 /// multiply-adds, one instruction and one rounding each on CPUs with FMA (every instruction set
 /// path gives the same bits, fused or not in hardware, since `mul_add` is correctly rounded).
@@ -692,6 +684,10 @@ impl TrialKernel for StateSpaceLanes {
 
     fn lanes(&self) -> Option<&StateSpaceLanes> {
         Some(self)
+    }
+
+    fn prefers_stacked(&self) -> bool {
+        true
     }
 
     fn open_loop(

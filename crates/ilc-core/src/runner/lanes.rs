@@ -102,7 +102,7 @@ struct Driver<'o> {
 
 impl Driver<'_> {
     /// All trials of up to `W` jobs (lane l = `jobs[l]`). Every lane's reference term, initial
-    /// input and gains are written here (zeros for lanes without a job); the errors and S r are
+    /// input and gains are written here (zeros for lanes without a job); the errors are
     /// computed before they are read, so what an earlier block left in `blk` does not matter.
     fn block<const W: usize>(
         &mut self,

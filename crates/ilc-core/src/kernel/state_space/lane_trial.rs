@@ -6,13 +6,15 @@
 //! keeps a block of [`LaneBlock`] buffers in lane order for all of a job's trials and calls
 //! [`super::StateSpaceLanes::lane_first`] and [`super::StateSpaceLanes::lane_next`], which do
 //! in one pass over the samples what the job-major path does in five: the learning input w of
-//! the next trial, the closed-loop recursion ([`super::step`], the same per-sample code as the
-//! kernel's passes), e = S r + (the response to w), u = w + K2 e, the check that u is finite
-//! and the sums of the L1, L2 and sup norms. Every operation is the job-major path's, on the
-//! same operands in the same order, so the results are bit-identical to it (tested in
+//! the next trial (fused multiply-adds from u_k), the closed-loop recursion from [w; r]
+//! ([`super::step`], the same per-sample code as the kernel's stacked pass), which gives
+//! e_{k+1} and u_{k+1} = w + K2 e_{k+1} directly, the check that u is finite and the sums of
+//! the L1, L2 and sup norms. Every operation is the job-major path's (which runs the stacked
+//! pass for this kernel: [`crate::kernel::TrialKernel::prefers_stacked`]), on the same
+//! operands in the same order, so the results are bit-identical to it (tested in
 //! `tests/kernels.rs`).
 
-use super::{axpy, recur, step, Coefficients, Dynamic, Fixed, Isa, Lanes, Mode, Shape};
+use super::{recur, step, Coefficients, Dynamic, Fixed, Isa, Lanes, Mode, Shape};
 use super::{StateSpaceLanes, StepRows};
 
 /// The learning law's switches of one trial, the same for every lane of a block.
@@ -198,9 +200,7 @@ pub(crate) struct LaneBlock<const W: usize> {
     e_cur: Vec<[f64; W]>,
     /// The trial just computed.
     pub(crate) e_new: Vec<[f64; W]>,
-    /// The reference term S r (N m rows), constant over the trials.
-    sr: Vec<[f64; W]>,
-    /// The reference term r = yd - O x0 of trial 1 (N m rows).
+    /// The reference term r = yd - O x0 (N m rows), constant over the trials.
     pub(crate) r: Vec<[f64; W]>,
     /// Row-major r x m gains Ld1, K1, Kd / dt per lane.
     pub(crate) ld1: Vec<[f64; W]>,
@@ -220,7 +220,6 @@ impl<const W: usize> LaneBlock<W> {
             e_prev: rows(n_samples * m),
             e_cur: rows(n_samples * m),
             e_new: rows(n_samples * m),
-            sr: rows(n_samples * m),
             r: rows(n_samples * m),
             ld1: rows(r * m),
             k1: rows(r * m),
@@ -238,7 +237,7 @@ impl<const W: usize> LaneBlock<W> {
         self.n_samples == n_samples && self.m == m && self.u.len() == n_samples * r
     }
 
-    /// Zeroes what lane `l`'s next trials read (inputs, errors, S r, gains), so a lane whose
+    /// Zeroes what lane `l`'s next trials read (inputs, errors, r, gains), so a lane whose
     /// job stopped computes zeros (never denormals or NaNs) while the block's other jobs run on.
     pub(crate) fn clear_lane(&mut self, l: usize) {
         zero_lane(
@@ -247,7 +246,7 @@ impl<const W: usize> LaneBlock<W> {
                 &mut self.u,
                 &mut self.e_prev,
                 &mut self.e_cur,
-                &mut self.sr,
+                &mut self.r,
                 &mut self.ld1,
                 &mut self.k1,
                 &mut self.kd,
@@ -331,7 +330,7 @@ fn zero_lane<const W: usize, const B: usize>(l: usize, bufs: [&mut Vec<[f64; W]>
     }
 }
 
-/// Trial 1 of a block: S r once (into `sr`), e_1 = r - G u_1, the norms and the input check.
+/// Trial 1 of a block: e_1 = r - G u_1, the norms and the input check.
 #[inline(always)]
 fn first<S: Shape, const W: usize>(
     sh: S,
@@ -342,13 +341,6 @@ fn first<S: Shape, const W: usize>(
 ) {
     let n = blk.n_samples;
     let (m, ni) = (sh.m(), sh.r());
-    let lanes = Lanes {
-        w: &[],
-        r: &blk.r,
-        e: &mut blk.sr,
-        small: &mut *small,
-    };
-    recur(sh, k, Mode::Closed, false, true, n, lanes);
     let lanes = Lanes {
         w: &blk.u,
         r: &blk.r,
@@ -364,8 +356,8 @@ fn first<S: Shape, const W: usize>(
 }
 
 /// Trial k + 1 >= 2 of a block, one pass over the samples (see the module docs):
-/// w = u_k + Ld1 e_{k-1} + K1 e_k + Kd Δe_k (shifted by lam), e_{k+1} = S r - T w,
-/// u_{k+1} = w + K2 e_{k+1}, norms.
+/// w = u_k + K1 e_k + Ld1 e_{k-1} + Kd Δe_k (shifted by lam, fused multiply-adds from u_k),
+/// then the closed loop from [w; r] gives e_{k+1} and u_{k+1} = w + K2 e_{k+1}, then the norms.
 #[inline(always)]
 fn next<S: Shape, const W: usize>(
     sh: S,
@@ -377,7 +369,6 @@ fn next<S: Shape, const W: usize>(
     let zero = [0.0; W];
     let n = blk.n_samples;
     let (m, ni) = (sh.m(), sh.r());
-    let siso = m == 1 && ni == 1;
     let lam = law.lam;
     let (step_rows, w) = small.split_at_mut(2 * sh.n() + 2 * m + ni);
     let w = &mut w[..ni];
@@ -389,7 +380,7 @@ fn next<S: Shape, const W: usize>(
         e_prev,
         e_cur,
         e_new,
-        sr,
+        r,
         ld1,
         k1,
         kd,
@@ -398,7 +389,6 @@ fn next<S: Shape, const W: usize>(
     } = blk;
     let eprev: &[[f64; W]] = if law.prev_is_cur { e_cur } else { e_prev };
     let (ld1, k1, kd) = (&ld1[..ni * m], &k1[..ni * m], &kd[..ni * m]);
-    let k2 = &k.k2[..ni * m];
     // The input sum lives in a local (registers), not in `acc`, through the sample loop.
     let mut u_sum = zero;
     for i in 0..n {
@@ -410,19 +400,12 @@ fn next<S: Shape, const W: usize>(
                 let ec = &e_cur[src * m..(src + 1) * m];
                 let ep = &eprev[src * m..(src + 1) * m];
                 let row = kk * m;
-                // SISO: s = k e_k, as the runner's SISO path; MIMO: s = 0 + sum_a k e_k[a].
-                let mut s = if siso {
-                    mul(&k1[0], &ec[0])
-                } else {
-                    let mut s = zero;
-                    for a in 0..m {
-                        s = mul_add(&s, &k1[row + a], &ec[a]);
-                    }
-                    s
-                };
+                for a in 0..m {
+                    wk = fused(&wk, &k1[row + a], &ec[a]);
+                }
                 if law.use_prev {
                     for a in 0..m {
-                        s = mul_add(&s, &ld1[row + a], &ep[a]);
+                        wk = fused(&wk, &ld1[row + a], &ep[a]);
                     }
                 }
                 if law.has_kd {
@@ -432,28 +415,26 @@ fn next<S: Shape, const W: usize>(
                         } else {
                             zero
                         };
-                        let diff = sub(&ec[a], &before);
-                        s = mul_add(&s, &kd[row + a], &diff);
+                        wk = fused(&wk, &kd[row + a], &sub(&ec[a], &before));
                     }
                 }
-                wk = add(&wk, &s);
             }
             w[kk] = wk;
         }
-        step(sh, k, Mode::Closed, true, false, w, &[], &mut rows);
-        // e = S r + (the response to w), as the kernel's pass adds its base.
-        for a in 0..m {
-            e_new[i * m + a] = add(&sr[i * m + a], &rows.ev[a]);
-        }
-        let e = &e_new[i * m..(i + 1) * m];
-        // u_{k+1} = w + K2 e_{k+1}.
+        step(
+            sh,
+            k,
+            Mode::Closed,
+            true,
+            true,
+            w,
+            &r[i * m..(i + 1) * m],
+            &mut rows,
+        );
+        e_new[i * m..(i + 1) * m].copy_from_slice(rows.ev);
         for kk in 0..ni {
-            let mut s = w[kk];
-            for a in 0..m {
-                axpy(&mut s, k2[kk * m + a], &e[a]);
-            }
-            u[i * ni + kk] = s;
-            u_sum = add(&u_sum, &s);
+            u[i * ni + kk] = rows.u[kk];
+            u_sum = add(&u_sum, &rows.u[kk]);
         }
     }
     acc.u_sum = u_sum;
@@ -490,12 +471,12 @@ fn mul<const W: usize>(a: &[f64; W], b: &[f64; W]) -> [f64; W] {
     o
 }
 
-/// `acc + g * x` in every lane (two roundings, as everywhere in the runner).
+/// `acc + g * x` in every lane, rounded once (`mul_add`, as the job-major path's learning input).
 #[inline(always)]
-fn mul_add<const W: usize>(acc: &[f64; W], g: &[f64; W], x: &[f64; W]) -> [f64; W] {
+fn fused<const W: usize>(acc: &[f64; W], g: &[f64; W], x: &[f64; W]) -> [f64; W] {
     let mut o = [0.0; W];
     for l in 0..W {
-        o[l] = acc[l] + g[l] * x[l];
+        o[l] = g[l].mul_add(x[l], acc[l]);
     }
     o
 }
@@ -558,7 +539,7 @@ isa_dispatch!(
 );
 
 impl StateSpaceLanes {
-    /// Trial 1 of a lane block from its `r` and `u` (u_1): S r, e_1 = r - G u_1 into `e_new`,
+    /// Trial 1 of a lane block from its `r` and `u` (u_1): e_1 = r - G u_1 into `e_new`,
     /// its norm sums and input check (lead `lam`).
     pub(crate) fn lane_first<const W: usize>(&self, blk: &mut LaneBlock<W>, lam: usize) {
         dispatch(self.isa, &self.k, blk, Which::First { lam })
