@@ -403,6 +403,16 @@ pub fn run_batch_with_kernel(
 /// The reference term r = yd - O x0 of a job for the initial state `x0` (sample-major, N m values).
 fn reference_term(op: &Operator, job: &JobInput<'_>, x0: &[f64], dst: &mut [f64]) {
     let (n, m) = (op.n_samples(), op.n_outputs());
+    if x0.iter().all(|&x| x == 0.0) {
+        // O x0 = 0: r is yd exactly (subtracting the zero products could only flip the sign
+        // of a zero), without N m n strided reads of O.
+        for i in 0..n {
+            for a in 0..m {
+                dst[i * m + a] = job.reference[(i, a)];
+            }
+        }
+        return;
+    }
     let free = op.free_response();
     for i in 0..n {
         for a in 0..m {
