@@ -528,9 +528,6 @@ struct Batch<'j, 'a> {
     /// `wr` stacks [w; r] and trials run the kernel's stacked pass (always for `raw`; for
     /// deterministic jobs when the kernel prefers it, with r filled once).
     stacked: bool,
-    /// Whether the CPU has FMA (the learning input and the next input are fused
-    /// multiply-adds, one instruction each with it).
-    fma: bool,
     /// Inputs u_k (N r x J).
     u: Mat<f64>,
     e_prev: Mat<f64>,
@@ -580,7 +577,6 @@ impl<'j, 'a> Batch<'j, 'a> {
             dt: op.dt(),
             raw,
             stacked,
-            fma: has_fma(),
             u: Mat::zeros(n * r, j),
             e_prev: Mat::zeros(n * m, j),
             e_cur: Mat::zeros(n * m, j),
@@ -702,16 +698,9 @@ impl<'j, 'a> Batch<'j, 'a> {
             // u_{k+1} = w + K2 e_{k+1} (K2 flattened row-major once per run), fused
             // multiply-adds in the recursion's order.
             for c in 0..j {
-                next_inputs(
-                    self.fma,
-                    n,
-                    m,
-                    r,
-                    &k2_flat,
-                    &self.wr.col_as_slice(c)[..nr],
-                    self.e_new.col_as_slice(c),
-                    self.u.col_as_slice_mut(c),
-                );
+                let (w, e) = (&self.wr.col_as_slice(c)[..nr], self.e_new.col_as_slice(c));
+                let u = self.u.col_as_slice_mut(c);
+                next_inputs(n, m, r, &k2_flat, w, e, u);
             }
             self.after_trial(trial);
         }
@@ -738,7 +727,7 @@ impl<'j, 'a> Batch<'j, 'a> {
         let (ld1, k1, kd) = (&g[..rm], &g[rm..2 * rm], &g[2 * rm..]);
         let w = &mut self.wr.col_as_slice_mut(c)[..n * r];
         let gains = LearningGains { ld1, k1, kd };
-        learn(self.fma, n, m, r, lam, gains, u, ecur, eprev, use_prev, w);
+        learn(n, m, r, lam, gains, u, ecur, eprev, use_prev, w);
     }
 
     /// Evaluates the trial just computed in `e_new` for every active column, applies the
@@ -972,16 +961,33 @@ impl JobState {
     }
 }
 
-/// Whether this CPU runs `f64::mul_add` as one instruction.
-fn has_fma() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        true
-    }
+/// Defines `fn $entry(args..)`, which runs the `#[inline(always)]` function `$body` compiled
+/// with FMA when this CPU has it: the runner's `mul_add`s are then one instruction each
+/// (otherwise a library call: correct, slower). std caches the feature detection.
+macro_rules! fma_dispatch {
+    ($(#[$doc:meta])* fn $entry:ident => $body:ident ($($arg:ident: $ty:ty),* $(,)?)) => {
+        $(#[$doc])*
+        #[allow(clippy::too_many_arguments)]
+        fn $entry($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                /// `$body` compiled with FMA.
+                ///
+                /// # Safety
+                /// The CPU must have FMA.
+                #[target_feature(enable = "fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn with_fma($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has FMA (checked just above).
+                    return unsafe { with_fma($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
 }
 
 /// One job's row-major r x m learning gains: Ld1, K1 and Kd / dt (empty without a PD term).
@@ -1082,83 +1088,34 @@ fn next_inputs_body(n: usize, m: usize, r: usize, k2: &[f64], w: &[f64], e: &[f6
     }
 }
 
-/// [`learn_body`], compiled with FMA when the CPU has it (`mul_add` is otherwise a library
-/// call: correct, slower).
-#[allow(clippy::too_many_arguments)]
-fn learn(
-    fma: bool,
-    n: usize,
-    m: usize,
-    r: usize,
-    lam: usize,
-    g: LearningGains<'_>,
-    u: &[f64],
-    ecur: &[f64],
-    eprev: &[f64],
-    use_prev: bool,
-    w: &mut [f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "fma")]
-        #[allow(clippy::too_many_arguments)]
-        unsafe fn with_fma(
-            n: usize,
-            m: usize,
-            r: usize,
-            lam: usize,
-            g: LearningGains<'_>,
-            u: &[f64],
-            ecur: &[f64],
-            eprev: &[f64],
-            use_prev: bool,
-            w: &mut [f64],
-        ) {
-            learn_body(n, m, r, lam, g, u, ecur, eprev, use_prev, w)
-        }
-        if fma {
-            // SAFETY: `fma` comes from `has_fma`, which saw the feature on this CPU.
-            return unsafe { with_fma(n, m, r, lam, g, u, ecur, eprev, use_prev, w) };
-        }
-    }
-    let _ = fma;
-    learn_body(n, m, r, lam, g, u, ecur, eprev, use_prev, w)
-}
+fma_dispatch!(
+    /// [`learn_body`] with FMA when the CPU has it.
+    fn learn => learn_body(
+        n: usize,
+        m: usize,
+        r: usize,
+        lam: usize,
+        g: LearningGains<'_>,
+        u: &[f64],
+        ecur: &[f64],
+        eprev: &[f64],
+        use_prev: bool,
+        w: &mut [f64],
+    )
+);
 
-/// [`next_inputs_body`], compiled with FMA when the CPU has it.
-#[allow(clippy::too_many_arguments)]
-fn next_inputs(
-    fma: bool,
-    n: usize,
-    m: usize,
-    r: usize,
-    k2: &[f64],
-    w: &[f64],
-    e: &[f64],
-    u: &mut [f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "fma")]
-        unsafe fn with_fma(
-            n: usize,
-            m: usize,
-            r: usize,
-            k2: &[f64],
-            w: &[f64],
-            e: &[f64],
-            u: &mut [f64],
-        ) {
-            next_inputs_body(n, m, r, k2, w, e, u)
-        }
-        if fma {
-            // SAFETY: as in `learn`.
-            return unsafe { with_fma(n, m, r, k2, w, e, u) };
-        }
-    }
-    let _ = fma;
-    next_inputs_body(n, m, r, k2, w, e, u)
-}
+fma_dispatch!(
+    /// [`next_inputs_body`] with FMA when the CPU has it.
+    fn next_inputs => next_inputs_body(
+        n: usize,
+        m: usize,
+        r: usize,
+        k2: &[f64],
+        w: &[f64],
+        e: &[f64],
+        u: &mut [f64],
+    )
+);
 
 fn new_state(op: &Operator, job: &JobInput<'_>, kernel: &'static str) -> JobState {
     let (n, m, r) = (op.n_samples(), op.n_outputs(), op.n_inputs());

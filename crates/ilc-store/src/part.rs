@@ -166,17 +166,21 @@ impl PartWriter {
             writer,
             factory,
             rows: 0,
+            finished: false,
         })
     }
 
     /// Write the footer and fsync; returns (rows, bytes). The file is complete and durable afterwards.
     pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
         self.writer.finish().map_err(pq_err(&self.path))?;
-        let file = self.writer.inner();
-        file.sync_all().map_err(io_err("fsync", &self.path))?;
-        let bytes = file.metadata().map_err(io_err("stat", &self.path))?.len();
-        Ok((self.rows, bytes))
+        Ok((self.rows, durable_size(self.writer.inner(), &self.path)?))
     }
+}
+
+/// fsyncs a finished part file and returns its size in bytes.
+fn durable_size(file: &File, path: &Path) -> Result<u64> {
+    file.sync_all().map_err(io_err("fsync", path))?;
+    Ok(file.metadata().map_err(io_err("stat", path))?.len())
 }
 
 /// A part file written from row groups encoded separately: the same properties, schema and
@@ -187,6 +191,8 @@ pub(crate) struct RowGroupPart {
     writer: SerializedFileWriter<File>,
     factory: ArrowRowGroupWriterFactory,
     rows: u64,
+    /// Footed and fsynced: the file stays when the part is dropped.
+    finished: bool,
 }
 
 impl RowGroupPart {
@@ -213,10 +219,19 @@ impl RowGroupPart {
     /// Write the footer and fsync; returns (rows, bytes), as [`PartWriter::finish`].
     pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
         self.writer.finish().map_err(pq_err(&self.path))?;
-        let file = self.writer.inner();
-        file.sync_all().map_err(io_err("fsync", &self.path))?;
-        let bytes = file.metadata().map_err(io_err("stat", &self.path))?.len();
+        let bytes = durable_size(self.writer.inner(), &self.path)?;
+        self.finished = true;
         Ok((self.rows, bytes))
+    }
+}
+
+impl Drop for RowGroupPart {
+    /// A part dropped before [`RowGroupPart::finish`] succeeded (an error on the way) leaves
+    /// no file behind.
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = std::fs::remove_file(&self.path);
+        }
     }
 }
 

@@ -40,6 +40,32 @@ pub(crate) struct StagedPart {
     pub path: PathBuf,
 }
 
+impl StagedPart {
+    /// The staged part file `name` of `table` (in `dir`'s staging folder of `ctx`'s writer),
+    /// complete with `rows` rows of `jobs` jobs in `bytes` bytes.
+    fn new(
+        ctx: &WriteCtx,
+        dir: &Path,
+        table: Table,
+        name: String,
+        counts: (u64, u64, u64),
+    ) -> Self {
+        let (rows, bytes, jobs) = counts;
+        Self {
+            table,
+            tmp: writer_staging_dir(dir, &ctx.writer).join(&name),
+            path: table_dir(dir, table).join(&name),
+            entry: PartEntry {
+                file: name,
+                rows,
+                bytes,
+                jobs,
+                tool_version: ctx.meta.tool_version.clone(),
+            },
+        }
+    }
+}
+
 /// Make the staged files' folder entries durable: done once before the manifest commit, so a committed
 /// part can always be found after a crash.
 pub(crate) fn sync_staging(dir: &Path, writer: &str) -> Result<()> {
@@ -177,18 +203,8 @@ impl<'a, T: TableRow> PartSink<'a, T> {
     fn close_current(&mut self) -> Result<()> {
         if let Some(c) = self.current.take() {
             let (rows, bytes) = c.writer.finish()?;
-            self.staged.push(StagedPart {
-                table: T::TABLE,
-                tmp: writer_staging_dir(self.dir, &self.ctx.writer).join(&c.name),
-                path: table_dir(self.dir, T::TABLE).join(&c.name),
-                entry: PartEntry {
-                    file: c.name,
-                    rows,
-                    bytes,
-                    jobs: c.jobs,
-                    tool_version: self.ctx.meta.tool_version.clone(),
-                },
-            });
+            let part = StagedPart::new(self.ctx, self.dir, T::TABLE, c.name, (rows, bytes, c.jobs));
+            self.staged.push(part);
         }
         Ok(())
     }
@@ -209,8 +225,9 @@ impl<T: TableRow> Drop for PartSink<'_, T> {
 /// Encoding of one row group of a [`PlannedPart`], run on any thread.
 type RowGroupTask<'a> = Box<dyn FnOnce() -> Result<Vec<ArrowColumnChunk>> + Send + 'a>;
 
-/// One table's sorted records laid out as one part file: the file (created, still empty), and
-/// one encoding task per row group, cut where the Arrow writer would cut them.
+/// One table's sorted records laid out as one part file: the file (created, still empty; it is
+/// removed again if the part is dropped unwritten), and one encoding task per row group, cut
+/// where the Arrow writer would cut them.
 pub(crate) struct PlannedPart<'a> {
     table: Table,
     file: RowGroupPart,
@@ -219,15 +236,6 @@ pub(crate) struct PlannedPart<'a> {
     /// Rows of each row group, in file order.
     group_rows: Vec<u64>,
     tasks: Vec<RowGroupTask<'a>>,
-    tmp: PathBuf,
-}
-
-impl PlannedPart<'_> {
-    /// Removes the (still empty) file of a part that will not be written.
-    pub(crate) fn abandon(self) {
-        drop(self.file);
-        let _ = remove_file(&self.tmp);
-    }
 }
 
 /// Lays out already-sorted `rows` as one part file (none if there are no rows): the same
@@ -316,7 +324,6 @@ pub(crate) fn plan_part<'a, T: TableRow + Sync>(
         jobs,
         group_rows,
         tasks,
-        tmp,
     }))
 }
 
@@ -333,48 +340,30 @@ pub(crate) fn write_planned(
     let mut tasks = Vec::new();
     for p in planned {
         tasks.extend(p.tasks);
-        files.push((p.table, p.file, p.name, p.jobs, p.group_rows, p.tmp));
+        files.push((p.table, p.file, p.name, p.jobs, p.group_rows));
     }
     let mut chunks = run_tasks(tasks, threads).into_iter();
     let mut staged: Vec<StagedPart> = Vec::with_capacity(files.len());
-    let mut pending: Vec<PathBuf> = files.iter().map(|f| f.5.clone()).collect();
+    // A file not finished when an error returns is removed by its drop; finished ones here.
     let result = (|| -> Result<()> {
-        for (table, mut file, name, jobs, group_rows, tmp) in files {
+        for (table, mut file, name, jobs, group_rows) in files {
             for rows in group_rows {
                 let encoded = chunks.next().unwrap_or_else(|| {
                     Err(StoreError::Internal {
-                        what: format!("{}: a row group was not encoded", tmp.display()),
+                        what: format!("{name}: a row group was not encoded"),
                     })
                 })?;
                 file.append(encoded, rows)?;
             }
             let (rows, bytes) = file.finish()?;
-            pending.retain(|p| p != &tmp);
-            staged.push(StagedPart {
-                table,
-                path: table_dir(dir, table).join(&name),
-                tmp,
-                entry: PartEntry {
-                    file: name,
-                    rows,
-                    bytes,
-                    jobs,
-                    tool_version: ctx.meta.tool_version.clone(),
-                },
-            });
+            staged.push(StagedPart::new(ctx, dir, table, name, (rows, bytes, jobs)));
         }
         Ok(())
     })();
-    match result {
-        Ok(()) => Ok(staged),
-        Err(e) => {
-            discard(&staged);
-            for p in pending {
-                let _ = remove_file(&p);
-            }
-            Err(e)
-        }
+    if result.is_err() {
+        discard(&staged);
     }
+    result.map(|()| staged)
 }
 
 /// Runs `tasks` on up to `threads` scoped threads (in the caller's thread when one suffices);
@@ -499,6 +488,23 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A part planned but never written (a later table failed to plan, say) leaves no file.
+    #[test]
+    fn a_dropped_plan_removes_its_file() {
+        let c = ctx(10, 10);
+        let root = tempfile::tempdir().unwrap();
+        staging(root.path());
+        let mut next = 1;
+        let rows = curves(5);
+        let planned = plan_part(&c, root.path(), &mut next, &rows).unwrap();
+        let staging_dir = writer_staging_dir(root.path(), crate::layout::MAIN_WRITER);
+        let files = || std::fs::read_dir(&staging_dir).unwrap().count();
+        assert!(planned.is_some());
+        assert_eq!(files(), 1);
+        drop(planned);
+        assert_eq!(files(), 0);
     }
 
     #[test]

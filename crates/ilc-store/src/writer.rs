@@ -20,7 +20,7 @@ use crate::part::{FileMeta, PartFormat};
 use crate::record::{CurveRows, JobRecord, JobRow, SignalRows};
 use crate::rows::TableRow;
 use crate::schema::{NormSet, SignalLayout, Table, TableSchemas, SCHEMA_VERSION};
-use crate::sink::{discard, plan_part, publish, sync_staging, write_planned, StagedPart, WriteCtx};
+use crate::sink::{discard, plan_part, publish, sync_staging, write_planned, WriteCtx};
 
 /// What a run writes: the study (canonical text and its hash, both from ilc-study), the tool version, and
 /// the study's table layout.
@@ -434,31 +434,14 @@ impl ResultsWriter {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
             n => n,
         };
-        let staged: Vec<StagedPart> = (|| -> Result<Vec<StagedPart>> {
-            let (ctx, dir) = (&self.ctx, self.dir.as_path());
-            let planned = [
-                plan_part(ctx, dir, &mut next_part, &self.jobs),
-                plan_part(ctx, dir, &mut next_part, &self.curves),
-                plan_part(ctx, dir, &mut next_part, &self.signals),
-            ];
-            // Planning creates the files: remove those created if a later one fails.
-            let mut ok = Vec::new();
-            let mut failed = None;
-            for p in planned {
-                match p {
-                    Ok(Some(p)) => ok.push(p),
-                    Ok(None) => {}
-                    Err(e) => failed = failed.or(Some(e)),
-                }
-            }
-            if let Some(e) = failed {
-                for p in ok {
-                    p.abandon();
-                }
-                return Err(e);
-            }
-            write_planned(ctx, dir, ok, threads)
-        })()?;
+        let (ctx, dir) = (&self.ctx, self.dir.as_path());
+        // Planning creates the files; a failure drops (and so removes) those already planned.
+        let planned = [
+            plan_part(ctx, dir, &mut next_part, &self.jobs)?,
+            plan_part(ctx, dir, &mut next_part, &self.curves)?,
+            plan_part(ctx, dir, &mut next_part, &self.signals)?,
+        ];
+        let staged = write_planned(ctx, dir, planned.into_iter().flatten().collect(), threads)?;
         let mut next = self.manifest.clone();
         next.generation += 1;
         next.next_part = next_part;
