@@ -54,6 +54,7 @@ pub(super) fn run(
         sw,
         lam: op.lead(),
         term: vec![0.0; n * m],
+        term_of: None,
         x0: vec![0.0; op.plant().n_states()],
         amax: vec![0.0; n],
     };
@@ -86,6 +87,29 @@ thread_local! {
     static BLOCKS: std::cell::RefCell<Blocks> = const { std::cell::RefCell::new((None, None)) };
 }
 
+/// Where a reference's samples are (the same view means the same values: the job inputs of a
+/// batch borrow them for the whole batch).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct ReferenceView {
+    ptr: *const f64,
+    rows: usize,
+    cols: usize,
+    row_stride: isize,
+    col_stride: isize,
+}
+
+impl ReferenceView {
+    fn of(m: faer::MatRef<'_, f64>) -> Self {
+        Self {
+            ptr: m.as_ptr(),
+            rows: m.nrows(),
+            cols: m.ncols(),
+            row_stride: m.row_stride(),
+            col_stride: m.col_stride(),
+        }
+    }
+}
+
 /// Scratch shared by the blocks of one batch.
 struct Driver<'o> {
     op: &'o Operator,
@@ -94,6 +118,9 @@ struct Driver<'o> {
     lam: usize,
     /// One job's reference term (N m).
     term: Vec<f64>,
+    /// The reference `term` was computed from (with initial state `x0`): the jobs of a batch
+    /// share their reference's samples, so most of them reuse it.
+    term_of: Option<ReferenceView>,
     /// One job's initial state.
     x0: Vec<f64>,
     /// One job's per-sample maxima (for the norms without lane sums).
@@ -118,10 +145,17 @@ impl Driver<'_> {
                 blk.clear_inputs(l);
                 continue;
             };
-            for (k, x) in self.x0.iter_mut().enumerate() {
-                *x = job.x0.map_or(0.0, |x0| x0[k]);
+            let view = ReferenceView::of(job.reference);
+            let x0_of = |k: usize| job.x0.map_or(0.0, |x0| x0[k]);
+            let same_x0 =
+                (self.x0.iter().enumerate()).all(|(k, x)| x.to_bits() == x0_of(k).to_bits());
+            if self.term_of != Some(view) || !same_x0 {
+                for (k, x) in self.x0.iter_mut().enumerate() {
+                    *x = x0_of(k);
+                }
+                reference_term(op, job, &self.x0, &mut self.term);
+                self.term_of = Some(view);
             }
-            reference_term(op, job, &self.x0, &mut self.term);
             for (row, &v) in blk.r.iter_mut().zip(&self.term) {
                 row[l] = v;
             }
