@@ -16,8 +16,8 @@ mod cost;
 mod fft;
 mod state_space;
 
-pub use cost::{choose_kernel, KernelCost};
-pub use fft::FftConvolution;
+pub use cost::{choose_kernel, KernelCost, DENSE_MEMORY_LIMIT};
+pub use fft::{FftConvolution, DIRECT_BELOW};
 pub(crate) use state_space::{LaneBlock, LaneLaw};
 pub use state_space::{StateSpaceLanes, LANES, TAIL_LANES};
 

@@ -69,8 +69,8 @@ pub struct JobRow {
     pub trials_to_tol: Option<u32>,
     /// Whether the divergence rule fired.
     pub diverged: bool,
-    /// Why the job stopped (the engine's termination reason, e.g. `converged`, `diverged`, `max_trials`,
-    /// `ill_posed`, `non_finite`).
+    /// Why the job stopped (the engine's termination code: `tolerance`, `max_trials`,
+    /// `diverged_threshold`, `diverged_non_finite`, `ill_posed` or `invalid_input`).
     pub termination: String,
     /// Final-trial error per recorded norm.
     pub final_err: Vec<Option<f64>>,

@@ -65,9 +65,10 @@ pub struct RunSettings {
     pub max_trials: u32,
     /// Error level that counts as converged, measured in `tolerance_norm`.
     pub tolerance: f64,
-    /// The norm the tolerance and divergence threshold apply to.
+    /// The norm the tolerance applies to.
     pub tolerance_norm: PNorm,
-    /// A job has diverged when its error norm exceeds this or is not finite.
+    /// A job has diverged when its error's sup norm (largest sample) exceeds this, or an error
+    /// or input sample is not finite; whatever `tolerance_norm` is.
     pub divergence: f64,
     /// p values whose error norms are recorded for every trial.
     pub norms: Vec<PNorm>,
