@@ -96,6 +96,12 @@ fn plan_json_has_jobs_trials_and_operators() {
     assert_eq!(v["operators"], 2); // K2 = 0.1 for the fast law, 0 for p-type
     assert!(v["memory_estimate_bytes"].as_u64().unwrap() > 0);
     assert!(v["runtime_estimate_seconds"].as_f64().unwrap() > 0.0);
+    // The engine's estimate of 6 short jobs: the fixed start-up and a little more.
+    let engine = v["engine_estimate_seconds"].as_f64().unwrap();
+    assert!((0.015..0.1).contains(&engine), "{engine}");
+    let kernels = v["kernel_jobs"].as_object().unwrap();
+    let counted: f64 = kernels.values().map(|n| n.as_f64().unwrap()).sum();
+    assert_eq!(counted, 6.0, "{kernels:?}");
 }
 
 #[test]
@@ -107,7 +113,10 @@ fn plan_text_names_the_estimate_basis() {
         .assert()
         .code(0)
         .stdout(predicate::str::contains("jobs            6"))
-        .stdout(predicate::str::contains("at 2 GFLOP/s x 3 thread(s)"));
+        .stdout(predicate::str::contains("at 2 GFLOP/s x 3 thread(s)"))
+        .stdout(predicate::str::contains(
+            "(the engine's cost model on 3 thread(s): ",
+        ));
 }
 
 #[test]

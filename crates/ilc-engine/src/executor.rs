@@ -19,6 +19,7 @@ use rayon::prelude::*;
 
 use crate::cache::{OperatorCache, OperatorKey};
 use crate::convert::{self, ConvertError};
+use crate::estimate::job_work;
 
 /// Options of a run (none of them changes any number in the results).
 #[derive(Debug, Clone)]
@@ -32,7 +33,7 @@ pub struct EngineOptions {
     /// Memory cap of the operator cache in bytes.
     pub operator_cache_bytes: usize,
     /// A chunk also ends once its estimated work (nanoseconds on the kernel the cost model
-    /// picks, see [`job_work`]) reaches this times the thread count, so results (and commits,
+    /// picks, see [`crate::estimate::job_work`]) reaches this times the thread count, so results (and commits,
     /// and a stop request) arrive several times a second even when jobs are long, and short
     /// jobs still come in chunks big enough to keep every thread busy. Chunking changes no result.
     pub chunk_work: f64,
@@ -267,7 +268,7 @@ impl<'s> Executor<'s> {
                             skipped += 1;
                             continue;
                         }
-                        work += job_work(&job, self.study.kernel);
+                        work += job_work(&job, self.study.kernel, &self.study.output);
                         chunk.push(job);
                         if chunk.len() >= cap || work * ramp >= budget {
                             break;
@@ -528,7 +529,7 @@ pub fn kernel_for(
 }
 
 /// The study's kernel setting resolved against the cost model's estimates.
-fn choose(kernel: Kernel, cost: &KernelCost) -> ilc_core::Kernel {
+pub(crate) fn choose(kernel: Kernel, cost: &KernelCost) -> ilc_core::Kernel {
     match kernel {
         Kernel::Dense => ilc_core::Kernel::DenseLifted,
         Kernel::StateSpace => ilc_core::Kernel::StateSpace,
@@ -554,35 +555,6 @@ fn failed(job: Job, termination: Termination, message: String) -> JobResult {
         error: Some(message),
         wall_us: 0,
     }
-}
-
-/// Per-job cost besides the trials (bounds, spectral radius, the result row), in ns, and the
-/// runner's per-trial bookkeeping per output sample (learning update, norms, stop rules):
-/// measured on bench-e3 on the development machine (about 20 µs and 7 ns).
-const JOB_OVERHEAD_NS: f64 = 20_000.0;
-const BOOKKEEPING_NS_PER_SAMPLE: f64 = 8.0;
-
-/// Upper estimate of a job's work in nanoseconds of one thread: every trial at the cost
-/// model's estimate for the kernel that will run ([`KernelCost`]), plus the per-job
-/// overhead. Used only to size chunks; it changes no result.
-pub fn job_work(job: &Job, kernel: Kernel) -> f64 {
-    let ss = job.plant.model.state_space();
-    let n = job.sampling.n_samples;
-    let (m, r) = (ss.outputs(), ss.inputs());
-    let cost = KernelCost::estimate(n, Some(ss.states()), m, r);
-    let per_trial = match choose(kernel, &cost) {
-        ilc_core::Kernel::DenseLifted => cost.dense,
-        ilc_core::Kernel::StateSpace => cost.state_space.unwrap_or(cost.dense),
-        ilc_core::Kernel::Fft => cost.fft,
-    };
-    // A dense kernel beyond its memory limit is never run: price it as the FFT.
-    let per_trial = if per_trial.is_finite() {
-        per_trial
-    } else {
-        cost.fft
-    };
-    let bookkeeping = BOOKKEEPING_NS_PER_SAMPLE * (n * m) as f64;
-    job.run.max_trials as f64 * (per_trial + bookkeeping) + JOB_OVERHEAD_NS
 }
 
 /// Whether a study records anything beyond the summary row.

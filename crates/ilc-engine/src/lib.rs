@@ -53,8 +53,10 @@
 
 pub mod cache;
 pub mod convert;
+pub mod estimate;
 pub mod executor;
 
 pub use cache::{OperatorCache, OperatorKey};
 pub use convert::ConvertError;
+pub use estimate::{job_work, plan_estimate, PlanEstimate};
 pub use executor::{EngineError, EngineOptions, Event, Executor, JobResult, RunStats};

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
+use ilc_engine::PlanEstimate;
 use ilc_study::{EstimateBasis, PlanSummary, ShardSpec, Study};
 
 use crate::exit::{Exit, UsageError};
@@ -23,9 +24,21 @@ pub struct Args {
     /// Worker threads assumed by the estimates (default: available cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// Sustained GFLOP/s of one thread assumed by the run-time estimate.
+    /// Sustained GFLOP/s of one thread assumed by the dense-kernel upper bound.
     #[arg(long, default_value_t = 1.0)]
     gflops: f64,
+}
+
+/// The JSON object `plan --json` prints: the study's summary and the engine's estimate.
+#[derive(serde::Serialize)]
+struct Report<'a> {
+    #[serde(flatten)]
+    summary: &'a PlanSummary,
+    /// Expected seconds on `basis.threads` threads from the engine's cost model (the kernel it
+    /// will pick, every job running all trials).
+    engine_estimate_seconds: f64,
+    /// Jobs per kernel the engine will run them on.
+    kernel_jobs: std::collections::BTreeMap<&'static str, f64>,
 }
 
 /// Prints the plan summary.
@@ -52,13 +65,23 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
             gflops_per_thread: args.gflops,
         },
     )?;
+    let estimate = ilc_engine::plan_estimate(&study, shard)?;
     if args.json {
+        let report = Report {
+            summary: &summary,
+            engine_estimate_seconds: estimate.seconds(threads),
+            kernel_jobs: estimate
+                .jobs_by_kernel
+                .iter()
+                .map(|&(k, n)| (k.name(), n))
+                .collect(),
+        };
         println!(
             "{}",
-            serde_json::to_string(&summary).context("serialising the plan")?
+            serde_json::to_string(&report).context("serialising the plan")?
         );
     } else {
-        print!("{}", text(&summary));
+        print!("{}", text(&summary, &estimate));
     }
     Ok(Exit::Ok)
 }
@@ -79,7 +102,9 @@ fn bytes(b: u64) -> String {
 }
 
 fn duration(s: f64) -> String {
-    if s < 1.0 {
+    if s < 1e-3 {
+        "< 1 ms".to_string()
+    } else if s < 1.0 {
         format!("{:.0} ms", s * 1e3)
     } else if s < 120.0 {
         format!("{s:.1} s")
@@ -92,7 +117,7 @@ fn duration(s: f64) -> String {
     }
 }
 
-fn text(s: &PlanSummary) -> String {
+fn text(s: &PlanSummary, e: &PlanEstimate) -> String {
     let mut o = String::new();
     let shard = s
         .shard
@@ -125,8 +150,19 @@ fn text(s: &PlanSummary) -> String {
         bytes(s.job_workspace_bytes),
         bytes(s.all_operators_bytes)
     ));
+    let kernels: Vec<String> = e
+        .jobs_by_kernel
+        .iter()
+        .map(|(k, n)| format!("{} for {n:.0} jobs", k.name()))
+        .collect();
     o.push_str(&format!(
-        "  run time        <= {}  ({:.3e} flops at {} GFLOP/s x {} thread(s), dense lifted kernel, every job running all trials)\n",
+        "  run time        ~ {}  (the engine's cost model on {} thread(s): {}; every job running all trials)\n",
+        duration(e.seconds(s.basis.threads)),
+        s.basis.threads,
+        if kernels.is_empty() { "no jobs".to_string() } else { kernels.join(", ") }
+    ));
+    o.push_str(&format!(
+        "  dense bound     <= {}  ({:.3e} flops at {} GFLOP/s x {} thread(s), dense lifted kernel, every job running all trials)\n",
         duration(s.runtime_estimate_seconds),
         s.flops_estimate,
         s.basis.gflops_per_thread,

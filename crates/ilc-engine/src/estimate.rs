@@ -1,0 +1,328 @@
+//! What a job costs, from the cost model: the kernel the engine will run it on
+//! ([`ilc_core::KernelCost`]), the runner's path (SIMD lanes for deterministic jobs on the
+//! state-space kernel, job by job otherwise) and the rows it writes. The executor sizes its
+//! chunks with [`job_work`]; `ilc-sweep plan` sums it over a plan ([`plan_estimate`]).
+//!
+//! The constants are measured on the development machine (2 cores, benches/README.md,
+//! "Estimates"): bench-e3 (curves) and benches/memory_1m.sh (a million summary-only jobs) come
+//! out within about 15% of their measured run times there. They are estimates for planning;
+//! no result depends on them.
+
+use ilc_core::kernel::STATE_SPACE_FLOPS_PER_NS;
+use ilc_core::KernelCost;
+use ilc_study::{
+    CountOverflow, Job, Kernel, OutputSettings, Perturbation, PlantPoint, Record, RunSettings,
+    Sampling, Shard, Study,
+};
+
+/// Per-job cost besides the trials, ns of one thread: planning the job, its bounds and spectral
+/// radius, its inputs, its result row and the `jobs` row's share of the Parquet encoding.
+pub const JOB_OVERHEAD_NS: f64 = 20_000.0;
+/// Throughput of the state-space lane path's fused trial pass (flops per ns, one thread): the
+/// same flop count as [`KernelCost`]'s state-space estimate, for the runner's whole-trial pass.
+pub const LANE_FLOPS_PER_NS: f64 = 25.0;
+/// The lane path's per-trial bookkeeping of one job (norms, stop rules, ratio checks), ns.
+pub const LANE_TRIAL_NS: f64 = 70.0;
+/// The job-by-job path's bookkeeping per output sample and trial (learning input, next input,
+/// norms), ns.
+pub const BOOKKEEPING_NS_PER_SAMPLE: f64 = 2.0;
+/// One `curves` row (a trial's error norms), encoded and written, ns.
+pub const CURVE_ROW_NS: f64 = 100.0;
+/// One `signals` row (a sample of a recorded trial), encoded and written, ns.
+pub const SIGNAL_ROW_NS: f64 = 150.0;
+/// Building one operator (plant point x K2: discretisation, Markov parameters, the bounds'
+/// data), ns: this much plus [`OPERATOR_NS_PER_SAMPLE`] per sample and input-output pair.
+pub const OPERATOR_NS: f64 = 6_000.0;
+/// See [`OPERATOR_NS`].
+pub const OPERATOR_NS_PER_SAMPLE: f64 = 250.0;
+/// A run's fixed cost (process start, the results folder's lock, manifest and fsyncs), ns.
+pub const STARTUP_NS: f64 = 15e6;
+
+/// Estimated work of one job in nanoseconds of one thread, every trial running (an upper
+/// estimate for jobs that stop early). Used to size the executor's chunks; it changes no
+/// result.
+pub fn job_work(job: &Job, kernel: Kernel, output: &OutputSettings) -> f64 {
+    case_work(
+        &job.plant,
+        job.sampling,
+        &job.run,
+        &job.perturbation,
+        kernel,
+        output,
+    )
+    .0
+}
+
+/// The kernel the engine runs a job of this plant and sampling on, and the job's estimated work
+/// in ns (see [`job_work`]).
+fn case_work(
+    plant: &PlantPoint,
+    sampling: Sampling,
+    run: &RunSettings,
+    perturbation: &Perturbation,
+    kernel: Kernel,
+    output: &OutputSettings,
+) -> (f64, ilc_core::Kernel) {
+    let ss = plant.model.state_space();
+    let n = sampling.n_samples;
+    let (states, m, r) = (ss.states(), ss.outputs(), ss.inputs());
+    let cost = KernelCost::estimate(n, Some(states), m, r);
+    let chosen = crate::executor::choose(kernel, &cost);
+    let per_trial = match chosen {
+        ilc_core::Kernel::StateSpace if !perturbation.is_active() => {
+            // The lane path: one fused pass per trial, with the flops of the state-space
+            // estimate at the lane pass's rate.
+            let flops = cost.state_space.unwrap_or(cost.dense) * STATE_SPACE_FLOPS_PER_NS;
+            flops / LANE_FLOPS_PER_NS + LANE_TRIAL_NS
+        }
+        k => {
+            let kernel_ns = match k {
+                ilc_core::Kernel::DenseLifted => cost.dense,
+                ilc_core::Kernel::StateSpace => cost.state_space.unwrap_or(cost.dense),
+                ilc_core::Kernel::Fft => cost.fft,
+            };
+            // A dense kernel beyond its memory limit is never run: price it as the FFT.
+            let kernel_ns = if kernel_ns.is_finite() {
+                kernel_ns
+            } else {
+                cost.fft
+            };
+            kernel_ns + BOOKKEEPING_NS_PER_SAMPLE * (n * m) as f64
+        }
+    };
+    let trials = f64::from(run.max_trials);
+    let rows = match output.record {
+        Record::Summary => 0.0,
+        Record::Curves => trials * CURVE_ROW_NS,
+        Record::Signals => {
+            // Validation keeps the trials distinct and within 1..=max_trials.
+            let recorded = output.signal_trials.len();
+            trials * CURVE_ROW_NS + (recorded * n) as f64 * SIGNAL_ROW_NS
+        }
+    };
+    (trials * per_trial + rows + JOB_OVERHEAD_NS, chosen)
+}
+
+/// Building one operator of this plant and sampling, ns (see [`OPERATOR_NS`]).
+fn operator_work(plant: &PlantPoint, sampling: Sampling) -> f64 {
+    let ss = plant.model.state_space();
+    let pairs = (ss.outputs() * ss.inputs()) as f64;
+    OPERATOR_NS + OPERATOR_NS_PER_SAMPLE * sampling.n_samples as f64 * pairs
+}
+
+/// A plan's estimated work: what `ilc-sweep plan` prints as the expected run time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanEstimate {
+    /// Nanoseconds of one thread over all jobs and operators, every job running all its
+    /// trials (the run's fixed [`STARTUP_NS`] not included).
+    pub work_ns: f64,
+    /// Jobs per kernel the engine will run them on (kernels without jobs left out), in
+    /// [`ilc_core::Kernel`] order: dense, state space, FFT.
+    pub jobs_by_kernel: Vec<(ilc_core::Kernel, f64)>,
+}
+
+impl PlanEstimate {
+    /// Wall seconds on `threads` worker threads: the fixed start-up plus the work spread
+    /// evenly.
+    pub fn seconds(&self, threads: usize) -> f64 {
+        (STARTUP_NS + self.work_ns / threads.max(1) as f64) / 1e9
+    }
+}
+
+/// The estimated work of a whole plan (`shard = None`: closed form over the plant cases, as
+/// [`Study::summary`]; a 10^9-job plan takes microseconds) or of one shard (walks its jobs).
+pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate, CountOverflow> {
+    let kinds = [
+        ilc_core::Kernel::DenseLifted,
+        ilc_core::Kernel::StateSpace,
+        ilc_core::Kernel::Fft,
+    ];
+    let mut jobs = [0.0_f64; 3];
+    let (mut work_ns, mut operator_ns) = (0.0, 0.0);
+    let mut add = |(ns, k): (f64, ilc_core::Kernel), count: f64| {
+        work_ns += ns * count;
+        if let Some(i) = kinds.iter().position(|&x| x == k) {
+            jobs[i] += count;
+        }
+    };
+    match shard {
+        None => {
+            let gain_points = study.law_points().ok_or(CountOverflow {
+                what: "gain points".into(),
+            })?;
+            // Every plant case holds the same jobs: references x gain points x replicates,
+            // and the same operators, one per distinct K2.
+            let per_case = study.references.len() as f64
+                * gain_points as f64
+                * f64::from(study.perturbation.replicates);
+            let operators = study.distinct_k2().0 as f64;
+            for (pi, p) in study.plants.iter().enumerate() {
+                let family = p.family_len().unwrap_or(0) as f64;
+                // The cost depends on the shapes (n, m, r, N) only, the same at every family point.
+                let point = p.point(pi, 0);
+                for s in 0..p.sampling_len().unwrap_or(0) {
+                    let w = case_work(
+                        &point,
+                        p.sampling(s),
+                        &study.run,
+                        &study.perturbation,
+                        study.kernel,
+                        &study.output,
+                    );
+                    add(w, family * per_case);
+                    operator_ns += family * operators * operator_work(&point, p.sampling(s));
+                }
+            }
+        }
+        Some(sh) => {
+            // Distinct operators: (plant, family point, N, dt, K2), as Study::summary counts them.
+            let mut operators = std::collections::HashSet::new();
+            for job in study.jobs_in(sh) {
+                let op = (
+                    job.plant.plant_index,
+                    job.plant.point_index,
+                    job.sampling.n_samples,
+                    job.sampling.dt.to_bits(),
+                    job.gains.k2().to_bits(),
+                );
+                if operators.insert(op) {
+                    operator_ns += operator_work(&job.plant, job.sampling);
+                }
+                let w = case_work(
+                    &job.plant,
+                    job.sampling,
+                    &job.run,
+                    &job.perturbation,
+                    study.kernel,
+                    &study.output,
+                );
+                add(w, 1.0);
+            }
+        }
+    }
+    Ok(PlanEstimate {
+        work_ns: work_ns + operator_ns,
+        jobs_by_kernel: kinds
+            .into_iter()
+            .zip(jobs)
+            .filter(|&(_, n)| n > 0.0)
+            .collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 100-job E3 study (times the `lp2` values); `header` goes into [study], `extra` after
+    /// the laws.
+    fn study_with(header: &str, lp2: &str, extra: &str) -> Study {
+        let text = format!(
+            r#"
+[study]
+name = "estimate"
+{header}
+[sampling]
+dt = 0.01
+horizon = 2.0
+[[plants]]
+name = "e3"
+kind = "continuous"
+A = [[-2, 3], [0, 1]]
+B = [[1], [0]]
+C = [[2, 0]]
+D = [[1]]
+[[references]]
+name = "sin"
+kind = "sine"
+amplitude = 1
+frequency = "5 rad/s"
+[[laws]]
+law = "fast"
+gains.lp1 = {{ linspace = [0.0, 0.6, 10] }}
+gains.ld1 = {{ linspace = [0.0, 0.2, 10] }}
+gains.lp2 = {lp2}
+gains.ld2 = 0.1
+{extra}
+"#
+        );
+        let file = std::path::Path::new("estimate.toml");
+        Study::from_toml(&text, file, std::path::Path::new(".")).expect("valid study")
+    }
+
+    fn study(header: &str, extra: &str) -> Study {
+        study_with(header, "0.2", extra)
+    }
+
+    #[test]
+    fn the_closed_form_equals_the_sum_over_every_job_and_operator() {
+        for (header, lp2, extra) in [
+            (
+                "",
+                "0.2",
+                "[run]\nmax_trials = 7\n[output]\nrecord = \"curves\"",
+            ),
+            ("kernel = \"dense\"", "0.2", "[run]\nmax_trials = 3"),
+            (
+                "",
+                "{ linspace = [0.1, 0.3, 4] }",
+                "[output]\nrecord = \"signals\"\nsignal_trials = [1, 2, 50]",
+            ),
+        ] {
+            let s = study_with(header, lp2, extra);
+            let whole = plan_estimate(&s, None).unwrap();
+            let walked = plan_estimate(&s, Some(Shard::ALL)).unwrap();
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b;
+            assert!(close(whole.work_ns, walked.work_ns), "{lp2} {extra}");
+            assert_eq!(whole.jobs_by_kernel, walked.jobs_by_kernel, "{extra}");
+            let jobs: Vec<Job> = s.jobs().collect();
+            let by_job: f64 = jobs.iter().map(|j| job_work(j, s.kernel, &s.output)).sum();
+            // One operator per distinct K2 = Lp2 + Ld2 (the plant and sampling are fixed).
+            let operators = s.summary(None, Default::default()).unwrap().operators;
+            assert_eq!(operators, if lp2 == "0.2" { 1 } else { 4 });
+            let expected =
+                by_job + operators as f64 * operator_work(&jobs[0].plant, jobs[0].sampling);
+            assert!(
+                close(whole.work_ns, expected),
+                "{extra}: {} vs {expected}",
+                whole.work_ns
+            );
+            let counted: f64 = whole.jobs_by_kernel.iter().map(|(_, n)| n).sum();
+            assert_eq!(counted, jobs.len() as f64, "{extra}");
+        }
+    }
+
+    #[test]
+    fn the_kernel_and_the_recorded_rows_are_priced() {
+        let lanes = plan_estimate(&study("", "[output]\nrecord = \"summary\""), None).unwrap();
+        assert_eq!(
+            lanes.jobs_by_kernel,
+            vec![(ilc_core::Kernel::StateSpace, 100.0)]
+        );
+        let curves = plan_estimate(&study("", "[output]\nrecord = \"curves\""), None).unwrap();
+        // 100 jobs x 50 trials x one curve row each.
+        let rows = curves.work_ns - lanes.work_ns;
+        assert!((rows - 100.0 * 50.0 * CURVE_ROW_NS).abs() < 1e-6, "{rows}");
+        let dense = plan_estimate(&study("kernel = \"dense\"", ""), None).unwrap();
+        assert_eq!(
+            dense.jobs_by_kernel,
+            vec![(ilc_core::Kernel::DenseLifted, 100.0)]
+        );
+        // N = 201: the dense lifted product (2 N^2 flops per trial) costs more than the lanes.
+        assert!(dense.work_ns > lanes.work_ns);
+        let noisy = plan_estimate(
+            &study("", "[perturbation]\nnoise_sigma = 0.01\nseed = 3"),
+            None,
+        )
+        .unwrap();
+        // Perturbed jobs run job by job on the same kernel: dearer than the lane path.
+        assert_eq!(
+            noisy.jobs_by_kernel,
+            vec![(ilc_core::Kernel::StateSpace, 100.0)]
+        );
+        assert!(noisy.work_ns > lanes.work_ns);
+        // Start-up is paid once; the work is shared by the threads.
+        let work_s = lanes.seconds(1) - lanes.seconds(2);
+        assert!((work_s - lanes.work_ns / 2e9).abs() < 1e-15);
+    }
+}
