@@ -369,47 +369,29 @@ pub fn second_order(kappa: f64, w0: f64, delta: f64) -> StateSpace {
     }
 }
 
-/// Controllable canonical realisation of num(s)/den(s) (coefficients in descending powers,
-/// `den[0] != 0`, deg num <= deg den). With den normalised to monic
-/// s^n + a1 s^(n-1) + ... + an and num padded to b0 s^n + ... + bn: A is the companion
-/// matrix (ones on the superdiagonal, last row `-an ... -a1`), B = e_n, `C[j] = b(n-j) - a(n-j) b0`
-/// (state j is s^j X), D = b0. Validation guarantees deg den >= 1.
-pub fn transfer_function(num: &[f64], den: &[f64]) -> StateSpace {
+/// The controllable canonical realisation of num(s)/den(s) (coefficients in descending powers),
+/// ilc-core's [`ilc_core::TransferFunction::realise`]: A is the companion matrix of the monic
+/// denominator, B = e_n, D = b0. Signed zeros are made +0 (the job key hashes these values).
+/// Validation has already checked what [`ilc_core::TransferFunction::new`] checks (finite,
+/// non-zero, proper, deg den >= 1), so its error is only a fallback.
+pub fn transfer_function(num: &[f64], den: &[f64]) -> Result<StateSpace, ilc_core::CoreError> {
+    let (a, b, c, d) = ilc_core::TransferFunction::new(num, den)?.realise();
     let z = crate::grid::normalise_zero;
-    let lead = den[0];
-    let a: Vec<f64> = den.iter().map(|v| v / lead).collect();
-    let n = a.len() - 1;
-    let mut b = vec![0.0; n + 1];
-    let off = n + 1 - num.len();
-    for (i, v) in num.iter().enumerate() {
-        b[off + i] = v / lead;
-    }
-    let mut am = Matrix::zeros(n, n);
-    for i in 0..n.saturating_sub(1) {
-        am.set(i, i + 1, 1.0);
-    }
-    for j in 0..n {
-        // last row: -a_n ... -a_1 (a[k] is the coefficient of s^(n-k))
-        am.set(n - 1, j, z(-a[n - j]));
-    }
-    let mut bm = Matrix::zeros(n, 1);
-    if n > 0 {
-        bm.set(n - 1, 0, 1.0);
-    }
-    let mut cm = Matrix::zeros(1, n);
-    for j in 0..n {
-        // state j multiplies s^j; coefficient of s^j in num - b0 den
-        let k = n - j;
-        cm.set(0, j, z(b[k] - a[k] * b[0]));
-    }
-    let mut dm = Matrix::zeros(1, 1);
-    dm.set(0, 0, z(b[0]));
-    StateSpace {
-        a: am,
-        b: bm,
-        c: cm,
-        d: dm,
-    }
+    let matrix = |rows: usize, cols: usize, at: &dyn Fn(usize, usize) -> f64| {
+        let mut m = Matrix::zeros(rows, cols);
+        for i in 0..rows {
+            for j in 0..cols {
+                m.set(i, j, z(at(i, j)));
+            }
+        }
+        m
+    };
+    Ok(StateSpace {
+        a: matrix(a.nrows(), a.ncols(), &|i, j| a[(i, j)]),
+        b: matrix(b.nrows(), b.ncols(), &|i, j| b[(i, j)]),
+        c: matrix(c.nrows(), c.ncols(), &|i, j| c[(i, j)]),
+        d: matrix(d.nrows(), d.ncols(), &|i, j| d[(i, j)]),
+    })
 }
 
 #[cfg(test)]
@@ -458,7 +440,7 @@ mod tests {
             (&[3.0], &[1.5]),
         ];
         for (num, den) in cases {
-            let ss = transfer_function(num, den);
+            let ss = transfer_function(num, den).unwrap();
             for s in [0.3, 1.7, 4.0] {
                 let want = poly(num, s) / poly(den, s);
                 let got = eval_tf(&ss, s);

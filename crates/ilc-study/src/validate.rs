@@ -532,10 +532,16 @@ fn resolve_plant(
                         );
                         (PlantKind::TransferFunction, None)
                     } else {
-                        (
-                            PlantKind::TransferFunction,
-                            Some(PlantModel::Continuous(transfer_function(&num, &den))),
-                        )
+                        match transfer_function(&num, &den) {
+                            Ok(ss) => (
+                                PlantKind::TransferFunction,
+                                Some(PlantModel::Continuous(ss)),
+                            ),
+                            Err(e) => {
+                                v.err(pp, format!("cannot realise num/den: {e}"));
+                                (PlantKind::TransferFunction, None)
+                            }
+                        }
                     }
                 }
                 (n, d) => {
