@@ -24,7 +24,7 @@ pub struct Args {
     /// Worker threads assumed by the estimates (default: available cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// Sustained GFLOP/s of one thread assumed by the dense-kernel upper bound.
+    /// Sustained GFLOP/s of one thread assumed by the "dense flops" line.
     #[arg(long, default_value_t = 1.0)]
     gflops: f64,
 }
@@ -162,7 +162,7 @@ fn text(s: &PlanSummary, e: &PlanEstimate) -> String {
         if kernels.is_empty() { "no jobs".to_string() } else { kernels.join(", ") }
     ));
     o.push_str(&format!(
-        "  dense bound     <= {}  ({:.3e} flops at {} GFLOP/s x {} thread(s), dense lifted kernel, every job running all trials)\n",
+        "  dense flops     <= {}  ({:.3e} flops at {} GFLOP/s x {} thread(s): the arithmetic alone on the dense lifted kernel, every job running all trials)\n",
         duration(s.runtime_estimate_seconds),
         s.flops_estimate,
         s.basis.gflops_per_thread,
