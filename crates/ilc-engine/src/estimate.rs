@@ -4,9 +4,9 @@
 //! chunks with [`job_work`]; `ilc-sweep plan` sums it over a plan ([`plan_estimate`]).
 //!
 //! The constants are measured on the development machine (2 cores, benches/README.md,
-//! "Estimates"): bench-e3 (curves) and benches/memory_1m.sh (a million summary-only jobs) come
-//! out within about 15% of their measured run times there. They are estimates for planning;
-//! no result depends on them.
+//! "Estimates"): bench-e3, theorem-map, theorem-verification, quickstart and
+//! benches/memory_1m.sh's million summary-only jobs come out within about 20% of their measured
+//! run times there. They are estimates for planning; no result depends on them.
 
 use ilc_core::kernel::STATE_SPACE_FLOPS_PER_NS;
 use ilc_core::KernelCost;
