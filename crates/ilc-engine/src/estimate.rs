@@ -4,9 +4,10 @@
 //! chunks with [`job_work`]; `ilc-sweep plan` sums it over a plan ([`plan_estimate`]).
 //!
 //! The constants are measured on the development machine (2 cores, benches/README.md,
-//! "Estimates"): bench-e3, theorem-map, theorem-verification, quickstart and
-//! benches/memory_1m.sh's million summary-only jobs come out within about 20% of their measured
-//! run times there. They are estimates for planning; no result depends on them.
+//! "Estimates"): bench-e3 (also with noise, an initial-state error, or the dense or FFT kernel
+//! forced), theorem-map, theorem-verification, quickstart and benches/memory_1m.sh's million
+//! summary-only jobs come out within about 35% (most within 20%) of their measured run times
+//! there. They are estimates for planning; no result depends on them.
 
 use ilc_core::kernel::STATE_SPACE_FLOPS_PER_NS;
 use ilc_core::KernelCost;
@@ -26,6 +27,12 @@ pub const LANE_TRIAL_NS: f64 = 70.0;
 /// The job-by-job path's bookkeeping per output sample and trial (learning input, next input,
 /// norms), ns.
 pub const BOOKKEEPING_NS_PER_SAMPLE: f64 = 2.0;
+/// A perturbed job's measurement noise, per output sample and trial (the normal draws and
+/// the reference term redrawn with them), ns.
+pub const NOISE_NS_PER_SAMPLE: f64 = 29.0;
+/// A perturbed job's initial-state error, per output sample, state and trial (the free
+/// response O x0 of the trial's x0 draw), ns.
+pub const X0_NS_PER_SAMPLE_STATE: f64 = 2.7;
 /// One `curves` row (a trial's error norms), encoded and written, ns.
 pub const CURVE_ROW_NS: f64 = 100.0;
 /// One `signals` row (a sample of a recorded trial), encoded and written, ns.
@@ -87,7 +94,18 @@ fn case_work(
             } else {
                 cost.fft
             };
-            kernel_ns + BOOKKEEPING_NS_PER_SAMPLE * (n * m) as f64
+            // Perturbed jobs redraw their noise and initial state every trial.
+            let noise = if perturbation.noise_sigma > 0.0 {
+                NOISE_NS_PER_SAMPLE * (n * m) as f64
+            } else {
+                0.0
+            };
+            let x0 = if perturbation.x0_sigma > 0.0 {
+                X0_NS_PER_SAMPLE_STATE * (n * m * states) as f64
+            } else {
+                0.0
+            };
+            kernel_ns + BOOKKEEPING_NS_PER_SAMPLE * (n * m) as f64 + noise + x0
         }
     };
     let trials = f64::from(run.max_trials);
@@ -321,6 +339,19 @@ gains.ld2 = 0.1
             vec![(ilc_core::Kernel::StateSpace, 100.0)]
         );
         assert!(noisy.work_ns > lanes.work_ns);
+        // Noise and an initial-state error are priced per trial: 100 jobs x 50 trials x
+        // (noise per output sample - x0 per output sample and state), N = 201, n = 2.
+        let x0 = plan_estimate(
+            &study("", "[perturbation]\nx0_sigma = 0.01\nseed = 3"),
+            None,
+        )
+        .unwrap();
+        let per_trial = 201.0 * NOISE_NS_PER_SAMPLE - 201.0 * 2.0 * X0_NS_PER_SAMPLE_STATE;
+        let diff = noisy.work_ns - x0.work_ns;
+        assert!(
+            (diff - 100.0 * 50.0 * per_trial).abs() < 1e-6 * diff.abs(),
+            "{diff}"
+        );
         // Start-up is paid once; the work is shared by the threads.
         let work_s = lanes.seconds(1) - lanes.seconds(2);
         assert!((work_s - lanes.work_ns / 2e9).abs() < 1e-15);
