@@ -403,25 +403,44 @@ pub fn run_batch_with_kernel(
 /// The reference term r = yd - O x0 of a job for the initial state `x0` (sample-major, N m values).
 fn reference_term(op: &Operator, job: &JobInput<'_>, x0: &[f64], dst: &mut [f64]) {
     let (n, m) = (op.n_samples(), op.n_outputs());
-    if x0.iter().all(|&x| x == 0.0) {
-        // O x0 = 0: r is yd exactly (subtracting the zero products could only flip the sign
-        // of a zero), without N m n strided reads of O.
-        for i in 0..n {
-            for a in 0..m {
-                dst[i * m + a] = job.reference[(i, a)];
+    let dst = &mut dst[..n * m];
+    // dst = yd, sample-major (row i * m + a), from yd's columns.
+    for a in 0..m {
+        let col = job.reference.col(a);
+        match col.try_as_col_major() {
+            Some(c) => {
+                for (d, &y) in dst[a..].iter_mut().step_by(m).zip(c.as_slice()) {
+                    *d = y;
+                }
+            }
+            None => {
+                for i in 0..n {
+                    dst[i * m + a] = col[i];
+                }
             }
         }
+    }
+    // O x0 = 0: r is yd exactly (subtracting the zero products could only flip the sign of a
+    // zero), without N m n reads of O.
+    if x0.iter().all(|&x| x == 0.0) {
         return;
     }
+    // dst(row) -= O(row, k) x0(k) for k = 0, 1, ..: per row the same operations in the same
+    // order as a row-by-row dot product, one contiguous column of O at a time.
     let free = op.free_response();
-    for i in 0..n {
-        for a in 0..m {
-            let row = i * m + a;
-            let mut v = job.reference[(i, a)];
-            for (k, &x) in x0.iter().enumerate() {
-                v -= free[(row, k)] * x;
+    for (k, &x) in x0.iter().enumerate() {
+        let col = free.col(k);
+        match col.try_as_col_major() {
+            Some(c) => {
+                for (d, &f) in dst.iter_mut().zip(c.as_slice()) {
+                    *d -= f * x;
+                }
             }
-            dst[row] = v;
+            None => {
+                for (row, d) in dst.iter_mut().enumerate() {
+                    *d -= col[row] * x;
+                }
+            }
         }
     }
 }

@@ -29,10 +29,10 @@ pub const LANE_TRIAL_NS: f64 = 70.0;
 pub const BOOKKEEPING_NS_PER_SAMPLE: f64 = 2.0;
 /// A perturbed job's measurement noise, per output sample and trial (the normal draws and
 /// the reference term redrawn with them), ns.
-pub const NOISE_NS_PER_SAMPLE: f64 = 29.0;
+pub const NOISE_NS_PER_SAMPLE: f64 = 22.0;
 /// A perturbed job's initial-state error, per output sample, state and trial (the free
 /// response O x0 of the trial's x0 draw), ns.
-pub const X0_NS_PER_SAMPLE_STATE: f64 = 2.7;
+pub const X0_NS_PER_SAMPLE_STATE: f64 = 1.2;
 /// One `curves` row (a trial's error norms), encoded and written, ns.
 pub const CURVE_ROW_NS: f64 = 100.0;
 /// One `signals` row (a sample of a recorded trial), encoded and written, ns.
