@@ -16,10 +16,7 @@ mod cost;
 mod fft;
 mod state_space;
 
-pub use cost::{
-    choose_kernel, KernelCost, DENSE_FLOPS_PER_NS, DENSE_MEMORY_LIMIT, FFT_FLOPS_PER_NS,
-    STATE_SPACE_FLOPS_PER_NS,
-};
+pub use cost::{choose_kernel, state_space_flops, KernelCost, DENSE_MEMORY_LIMIT};
 pub use fft::{FftConvolution, DIRECT_BELOW};
 pub(crate) use state_space::{LaneBlock, LaneLaw};
 pub use state_space::{StateSpaceLanes, LANES, TAIL_LANES};

@@ -406,18 +406,12 @@ fn reference_term(op: &Operator, job: &JobInput<'_>, x0: &[f64], dst: &mut [f64]
     let dst = &mut dst[..n * m];
     // dst = yd, sample-major (row i * m + a), from yd's columns.
     for a in 0..m {
-        let col = job.reference.col(a);
-        match col.try_as_col_major() {
-            Some(c) => {
-                for (d, &y) in dst[a..].iter_mut().step_by(m).zip(c.as_slice()) {
-                    *d = y;
-                }
-            }
-            None => {
-                for i in 0..n {
-                    dst[i * m + a] = col[i];
-                }
-            }
+        for (d, &y) in dst[a..]
+            .iter_mut()
+            .step_by(m)
+            .zip(job.reference.col(a).iter())
+        {
+            *d = y;
         }
     }
     // O x0 = 0: r is yd exactly (subtracting the zero products could only flip the sign of a
@@ -429,18 +423,8 @@ fn reference_term(op: &Operator, job: &JobInput<'_>, x0: &[f64], dst: &mut [f64]
     // order as a row-by-row dot product, one contiguous column of O at a time.
     let free = op.free_response();
     for (k, &x) in x0.iter().enumerate() {
-        let col = free.col(k);
-        match col.try_as_col_major() {
-            Some(c) => {
-                for (d, &f) in dst.iter_mut().zip(c.as_slice()) {
-                    *d -= f * x;
-                }
-            }
-            None => {
-                for (row, d) in dst.iter_mut().enumerate() {
-                    *d -= col[row] * x;
-                }
-            }
+        for (d, &f) in dst.iter_mut().zip(free.col(k).iter()) {
+            *d -= f * x;
         }
     }
 }

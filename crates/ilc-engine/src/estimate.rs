@@ -9,7 +9,7 @@
 //! summary-only jobs come out within about 35% (most within 20%) of their measured run times
 //! there. They are estimates for planning; no result depends on them.
 
-use ilc_core::kernel::STATE_SPACE_FLOPS_PER_NS;
+use ilc_core::kernel::state_space_flops;
 use ilc_core::KernelCost;
 use ilc_study::{
     CountOverflow, Job, Kernel, OutputSettings, Perturbation, PlantPoint, Record, RunSettings,
@@ -19,8 +19,8 @@ use ilc_study::{
 /// Per-job cost besides the trials, ns of one thread: planning the job, its bounds and spectral
 /// radius, its inputs, its result row and the `jobs` row's share of the Parquet encoding.
 pub const JOB_OVERHEAD_NS: f64 = 20_000.0;
-/// Throughput of the state-space lane path's fused trial pass (flops per ns, one thread): the
-/// same flop count as [`KernelCost`]'s state-space estimate, for the runner's whole-trial pass.
+/// Throughput of the state-space lane path's fused trial pass (flops per ns, one thread), for
+/// the recursion's flop count ([`state_space_flops`]).
 pub const LANE_FLOPS_PER_NS: f64 = 25.0;
 /// The lane path's per-trial bookkeeping of one job (norms, stop rules, ratio checks), ns.
 pub const LANE_TRIAL_NS: f64 = 70.0;
@@ -77,10 +77,9 @@ fn case_work(
     let chosen = crate::executor::choose(kernel, &cost);
     let per_trial = match chosen {
         ilc_core::Kernel::StateSpace if !perturbation.is_active() => {
-            // The lane path: one fused pass per trial, with the flops of the state-space
-            // estimate at the lane pass's rate.
-            let flops = cost.state_space.unwrap_or(cost.dense) * STATE_SPACE_FLOPS_PER_NS;
-            flops / LANE_FLOPS_PER_NS + LANE_TRIAL_NS
+            // The lane path: one fused pass per trial, the recursion's flops at the lane
+            // pass's rate.
+            state_space_flops(n, states, m, r) / LANE_FLOPS_PER_NS + LANE_TRIAL_NS
         }
         k => {
             let kernel_ns = match k {

@@ -48,11 +48,8 @@ impl KernelCost {
         } else {
             2.0 * nf * nf * mf * rf / DENSE_FLOPS_PER_NS
         };
-        let state_space = n_states.map(|n| {
-            let nn = n as f64;
-            2.0 * nf * (nn * nn + nn * (rf + mf) + mf * mf + 2.0 * mf * rf)
-                / STATE_SPACE_FLOPS_PER_NS
-        });
+        let state_space =
+            n_states.map(|n| state_space_flops(n_samples, n, m, r) / STATE_SPACE_FLOPS_PER_NS);
         let len = (2 * n_samples).next_power_of_two().max(2) as f64;
         let fft = ((rf + mf) * 5.0 * len * len.log2() + 8.0 * mf * rf * len) / FFT_FLOPS_PER_NS;
         Self {
@@ -75,6 +72,13 @@ impl KernelCost {
         }
         best.0
     }
+}
+
+/// Flops of one trial of the state-space recursion for N samples, `n_states` states, m outputs
+/// and r inputs: `2 N (n^2 + n r + n m + m^2 + 2 m r)` (the module docs' count).
+pub fn state_space_flops(n_samples: usize, n_states: usize, m: usize, r: usize) -> f64 {
+    let (nf, nn, mf, rf) = (n_samples as f64, n_states as f64, m as f64, r as f64);
+    2.0 * nf * (nn * nn + nn * (rf + mf) + mf * mf + 2.0 * mf * rf)
 }
 
 /// The kernel the cost model picks for an operator of this shape ([`KernelCost::cheapest`]).
