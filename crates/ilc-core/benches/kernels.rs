@@ -135,6 +135,24 @@ fn runner(c: &mut Criterion) {
             });
         }
     }
+    // The n = 2 figure on a minimal second-order plant (the kernel runs E3 on one state).
+    let set = E3Jobs::on(&e3_jobs::e3_minimal2(n), n, jobs);
+    for trials in [trials, 10 * trials] {
+        let settings = E3Jobs::settings(trials);
+        let inputs = set.inputs(&settings);
+        let run = || set.run(&inputs, true);
+        group.throughput(Throughput::Elements((2 * jobs * trials) as u64));
+        let id = format!("lane-path-minimal2/2threads/trials{trials}");
+        group.bench_function(BenchmarkId::new(id, n), |b| {
+            b.iter(|| {
+                std::thread::scope(|s| {
+                    let a = s.spawn(run);
+                    let b = s.spawn(run);
+                    (a.join().unwrap(), b.join().unwrap())
+                })
+            })
+        });
+    }
     group.finish();
 }
 

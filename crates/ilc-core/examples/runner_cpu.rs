@@ -3,13 +3,15 @@
 //! 64 jobs x 50 trials per call, curves in L1, L2 and sup; the state-space kernel on the lane
 //! path and on the job-major path, and the bounds alone.
 //!
-//! `cargo run --release -p ilc-core --example runner_cpu [calls] [N]` (N samples, default 201)
+//! `cargo run --release -p ilc-core --example runner_cpu [calls] [N] [plant]` (N samples, default
+//! 201; plant `e3` (default: the kernel runs it on its one structural state) or `minimal2` (E3 with
+//! both states driven, a minimal n = 2 plant))
 
 use ilc_core::Bounds;
 
 #[path = "../benches/e3_jobs/mod.rs"]
 mod e3_jobs;
-use e3_jobs::E3Jobs;
+use e3_jobs::{e3, e3_minimal2, E3Jobs};
 
 /// This thread's on-CPU nanoseconds. The yield first makes the kernel bring the figure up to
 /// date (it is otherwise only updated at scheduler ticks and switches).
@@ -30,8 +32,16 @@ fn main() {
         .nth(2)
         .and_then(|s| s.parse().ok())
         .unwrap_or(201);
+    let plant = match std::env::args().nth(3).as_deref() {
+        None | Some("e3") => e3(n),
+        Some("minimal2") => e3_minimal2(n),
+        Some(other) => {
+            eprintln!("runner_cpu: unknown plant {other:?} (use e3 or minimal2)");
+            std::process::exit(2);
+        }
+    };
     let (jobs, trials) = (64usize, 50usize);
-    let set = E3Jobs::new(n, jobs);
+    let set = E3Jobs::on(&plant, n, jobs);
     let settings = E3Jobs::settings(trials);
     let inputs = set.inputs(&settings);
     let per_trial = |f: &mut dyn FnMut()| {

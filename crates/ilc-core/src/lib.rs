@@ -93,7 +93,8 @@ pub use markov::{free_response, lifted_plant, markov_parameters, relative_degree
 pub use norm::Norm;
 pub use operator::{Lead, Operator};
 pub use plant::{
-    mat_from_rows, samples_for_horizon, ContinuousPlant, DiscretePlant, TransferFunction,
+    mat_from_rows, samples_for_horizon, structural_states, ContinuousPlant, DiscretePlant,
+    TransferFunction,
 };
 pub use rng::{Gaussian, SplitMix64};
 pub use runner::{

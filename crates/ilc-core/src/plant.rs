@@ -315,6 +315,18 @@ impl DiscretePlant {
     pub fn n_outputs(&self) -> usize {
         self.c.nrows()
     }
+    /// [`structural_states`] of this plant: the states its recursions from x = 0 run on.
+    pub fn structural_states(&self) -> Vec<usize> {
+        let (a, b, c) = (self.a.as_ref(), self.b.as_ref(), self.c.as_ref());
+        structural_states(
+            self.n_states(),
+            self.n_inputs(),
+            self.n_outputs(),
+            |i, j| a[(i, j)],
+            |i, j| b[(i, j)],
+            |i, j| c[(i, j)],
+        )
+    }
 }
 
 /// A SISO rational transfer function num/den, coefficients in *descending* powers
@@ -402,6 +414,49 @@ impl TransferFunction {
         let d = Mat::from_fn(1, 1, |_, _| b0);
         (a, b, c, d)
     }
+}
+
+/// The states the zero-state response from input to output depends on, from the sparsity of
+/// A (n x n), B (n x r) and C (m x n) alone: those an input reaches through nonzero entries of B
+/// and A that also reach an output through nonzero entries of A and C, in increasing order.
+///
+/// Every other state either stays exactly zero in a recursion from x = 0 (no input reaches it)
+/// or never feeds an output, so a recursion over the kept states alone does the same operations
+/// on them in the same order: every finite result is the same to the bit (a dropped term was
+/// +-0 times a coefficient, or a coefficient 0 times a state). E3's second state (uncontrollable:
+/// its row of B is 0 and nothing drives it) is such a state. `a`, `b`, `c` give matrix entries;
+/// a NaN entry counts as nonzero.
+pub fn structural_states(
+    n: usize,
+    r: usize,
+    m: usize,
+    a: impl Fn(usize, usize) -> f64,
+    b: impl Fn(usize, usize) -> f64,
+    c: impl Fn(usize, usize) -> f64,
+) -> Vec<usize> {
+    // Graph search over the state graph: edge i -> j where a(j, i) != 0 (state i drives j).
+    let close = |seed: Vec<bool>, edge: &dyn Fn(usize, usize) -> bool| {
+        let mut seen = seed;
+        let mut todo: Vec<usize> = (0..n).filter(|&i| seen[i]).collect();
+        while let Some(i) = todo.pop() {
+            for (j, s) in seen.iter_mut().enumerate() {
+                if !*s && edge(i, j) {
+                    *s = true;
+                    todo.push(j);
+                }
+            }
+        }
+        seen
+    };
+    let reached = close(
+        (0..n).map(|j| (0..r).any(|k| b(j, k) != 0.0)).collect(),
+        &|i, j| a(j, i) != 0.0,
+    );
+    let observed = close(
+        (0..n).map(|j| (0..m).any(|l| c(l, j) != 0.0)).collect(),
+        &|i, j| a(i, j) != 0.0,
+    );
+    (0..n).filter(|&j| reached[j] && observed[j]).collect()
 }
 
 /// Number of samples N = round(T/dt) + 1 on the horizon [0, T] (both ends included).

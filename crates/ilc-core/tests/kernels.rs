@@ -647,3 +647,152 @@ fn lane_path_is_bit_identical_on_fixed_seeds() {
     eprintln!("jobs compared: {compared}");
     assert!(compared > 300, "only {compared} jobs compared");
 }
+
+/// `plant` with two states added: an uncontrollable one (no input reaches it, the output sees
+/// it) at index `at`, and an unobservable one (driven by the input and by state 0, seen by no
+/// output) last.
+fn padded(plant: &DiscretePlant, at: usize) -> DiscretePlant {
+    let (n, m, r) = (plant.n_states(), plant.n_outputs(), plant.n_inputs());
+    // Old state k sits at new index idx(k); the uncontrollable state at `at`, the unobservable at n + 1.
+    let idx = |k: usize| if k < at { k } else { k + 1 };
+    let (unc, unobs) = (at, n + 1);
+    let a = Mat::from_fn(n + 2, n + 2, |i, j| {
+        let old = |x: usize| (0..n).find(|&k| idx(k) == x);
+        match (old(i), old(j)) {
+            (Some(oi), Some(oj)) => plant.a()[(oi, oj)],
+            // The uncontrollable state decays and drives old state 0; only itself drives it.
+            (None, None) if i == unc && j == unc => 0.7,
+            (Some(0), None) if j == unc => 0.4,
+            // The unobservable state is driven by old state 0 and by itself, drives nothing else.
+            (None, Some(0)) if i == unobs => 0.3,
+            (None, None) if i == unobs && j == unobs => -0.5,
+            _ => 0.0,
+        }
+    });
+    let b = Mat::from_fn(n + 2, r, |i, k| match (0..n).find(|&o| idx(o) == i) {
+        Some(o) => plant.b()[(o, k)],
+        None if i == unobs => 1.0 + k as f64,
+        None => 0.0,
+    });
+    let c = Mat::from_fn(m, n + 2, |l, j| match (0..n).find(|&o| idx(o) == j) {
+        Some(o) => plant.c()[(l, o)],
+        None if j == unc => 2.0,
+        None => 0.0,
+    });
+    DiscretePlant::new(a, b, c, plant.d().to_owned(), plant.dt()).unwrap()
+}
+
+/// Bits of every number of an outcome with -0 read as +0 (the one thing a dropped state's
+/// `coefficient * 0` can change).
+fn fingerprint_up_to_zero_sign(o: &JobOutcome) -> Vec<u64> {
+    let mut o = o.clone();
+    let plus = |x: &mut f64| *x += 0.0;
+    o.curves.iter_mut().flatten().for_each(plus);
+    for s in &mut o.signals {
+        for m in [&mut s.e, &mut s.u, &mut s.y] {
+            for j in 0..m.ncols() {
+                for i in 0..m.nrows() {
+                    m[(i, j)] += 0.0;
+                }
+            }
+        }
+    }
+    fingerprint(&o)
+}
+
+/// The state-space kernel runs on the structural states only: a plant padded with an
+/// uncontrollable and an unobservable state gives the unpadded plant's outcomes (x0 = 0 on the
+/// padding, so the free responses are the same) on both runner paths, and the padding is what
+/// `structural_states` drops.
+#[test]
+fn structurally_dropped_states_change_no_result() {
+    let mut compared = 0;
+    for seed in 0..24u64 {
+        let case = random_case(seed);
+        let n = case.plant.n_states();
+        let at = (seed as usize) % (n + 1);
+        let big = padded(&case.plant, at);
+        let expect: Vec<usize> = (0..n).map(|k| if k < at { k } else { k + 1 }).collect();
+        assert_eq!(big.structural_states(), expect, "seed {seed}");
+        let (m, r) = (case.plant.n_outputs(), case.plant.n_inputs());
+        let law = case.law.normalise(&case.gains, m, r).unwrap();
+        let lead = Lead::Fixed(case.lead);
+        let (op, op_big) = match (
+            Operator::new_structured(&case.plant, case.n_samples, lead, &law.k2),
+            Operator::new_structured(&big, case.n_samples, lead, &law.k2),
+        ) {
+            (Ok(a), Ok(b)) => (a, b),
+            (Err(CoreError::SingularFeedthrough { .. }), _) => continue,
+            (a, b) => panic!("seed {seed}: {:?} / {:?}", a.err(), b.err()),
+        };
+        let mut settings = record_all(10);
+        settings.record_signals_trials = vec![1, 4, 10];
+        let x0_big: Vec<f64> = (0..n + 2)
+            .map(|i| match (0..n).find(|&k| expect[k] == i) {
+                Some(k) => case.x0[k],
+                None => 0.0,
+            })
+            .collect();
+        fn job<'a>(
+            case: &'a Case,
+            law: &'a NormalisedLaw,
+            settings: &'a RunSettings,
+            x0: &'a [f64],
+        ) -> JobInput<'a> {
+            JobInput {
+                reference: case.reference.as_ref(),
+                initial_input: Some(case.initial_input.as_ref()),
+                x0: Some(x0),
+                law: &law,
+                settings: &settings,
+                seed: 5,
+            }
+        }
+        let job = |x0| job(&case, &law, &settings, x0);
+        let small = run_with(Kernel::StateSpace, &op, &[job(&case.x0)]);
+        let padded_run = run_with(Kernel::StateSpace, &op_big, &[job(&x0_big)]);
+        let mut job_major = PassesOnly(StateSpaceLanes::new(&op_big));
+        let padded_job_major =
+            run_batch_with_kernel(&op_big, &[job(&x0_big)], &mut job_major, Par::Seq);
+        let want = fingerprint_up_to_zero_sign(&small[0]);
+        assert!(want.len() > 30);
+        assert_eq!(
+            fingerprint_up_to_zero_sign(&padded_run[0]),
+            want,
+            "seed {seed}: lane path"
+        );
+        assert_eq!(
+            fingerprint_up_to_zero_sign(&padded_job_major[0]),
+            want,
+            "seed {seed}: job-major path"
+        );
+        // And independently of the state-space code: the dense kernel on the padded plant.
+        let dense = run_with(Kernel::DenseLifted, &op_big, &[job(&x0_big)]);
+        for (c_ss, c_dense) in padded_run[0].curves.iter().zip(&dense[0].curves) {
+            let first = c_dense[0].abs().max(1e-300);
+            for (a, b) in c_ss.iter().zip(c_dense) {
+                if a.is_finite() || b.is_finite() {
+                    let scale = first.max(b.abs());
+                    assert!(
+                        (a - b).abs() <= 1e-9 * scale,
+                        "seed {seed}: {a} vs dense {b}"
+                    );
+                }
+            }
+        }
+        compared += 1;
+    }
+    assert!(compared >= 12, "only {compared} cases compared");
+}
+
+/// E3's second state is uncontrollable (its row of Bd is exactly 0 after the ZOH), so the
+/// state-space kernel runs E3 as a first-order recursion.
+#[test]
+fn e3_runs_on_one_structural_state() {
+    assert_eq!(e3(201).structural_states(), vec![0]);
+    // A generic (dense) plant keeps every state.
+    assert_eq!(
+        random_case(3).plant.structural_states().len(),
+        random_case(3).plant.n_states()
+    );
+}

@@ -458,3 +458,54 @@ fn gains_normalise_with_checks() {
         Err(CoreError::NonFiniteGain { .. })
     ));
 }
+
+/// `structural_states` against the textbook pattern test: state j is structurally reachable
+/// iff entry j of |B| + |A| |B| + ... + |A|^(n-1) |B| is nonzero, structurally observable iff
+/// column j of |C| + |C| |A| + ... + |C| |A|^(n-1) is, with 0/1 matrices of the nonzero
+/// patterns (no cancellation), over random sparse patterns.
+#[test]
+fn structural_states_match_the_pattern_powers() {
+    let mut rng = Rng::new(11);
+    let mut dropped = 0;
+    for _ in 0..400 {
+        let n = 1 + rng.below(6);
+        let (m, r) = (1 + rng.below(2), 1 + rng.below(2));
+        let density = rng.uniform(0.05, 0.6);
+        let mut pattern = |rows: usize, cols: usize| {
+            Mat::from_fn(rows, cols, |_, _| {
+                if rng.uniform(0.0, 1.0) < density {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+        };
+        let (a, b, c) = (pattern(n, n), pattern(n, r), pattern(m, n));
+        // Power sums by repeated products of 0/1 matrices (entries stay small: n <= 6).
+        let (mut reach, mut term) = (b.clone(), b.clone());
+        let (mut obs, mut oterm) = (c.clone(), c.clone());
+        for _ in 1..n {
+            term = &a * &term;
+            reach += &term;
+            oterm = &oterm * &a;
+            obs += &oterm;
+        }
+        let want: Vec<usize> = (0..n)
+            .filter(|&j| {
+                (0..r).any(|k| reach[(j, k)] != 0.0) && (0..m).any(|l| obs[(l, j)] != 0.0)
+            })
+            .collect();
+        let got = structural_states(
+            n,
+            r,
+            m,
+            |i, j| a[(i, j)],
+            |i, j| b[(i, j)],
+            |i, j| c[(i, j)],
+        );
+        assert_eq!(got, want, "A = {a:?}, B = {b:?}, C = {c:?}");
+        dropped += n - got.len();
+    }
+    // The random patterns exercise dropping (not only the all-kept case).
+    assert!(dropped > 100, "only {dropped} states dropped");
+}

@@ -72,7 +72,17 @@ fn case_work(
 ) -> (f64, ilc_core::Kernel) {
     let ss = plant.model.state_space();
     let n = sampling.n_samples;
-    let (states, m, r) = (ss.states(), ss.outputs(), ss.inputs());
+    let (m, r) = (ss.outputs(), ss.inputs());
+    // As the kernel: the states inputs reach and outputs see (same pattern as after the ZOH).
+    let states = ilc_core::structural_states(
+        ss.states(),
+        r,
+        m,
+        |i, j| ss.a.get(i, j),
+        |i, j| ss.b.get(i, j),
+        |i, j| ss.c.get(i, j),
+    )
+    .len();
     let cost = KernelCost::estimate(n, Some(states), m, r);
     let chosen = crate::executor::choose(kernel, &cost);
     let per_trial = match chosen {
@@ -100,7 +110,7 @@ fn case_work(
                 0.0
             };
             let x0 = if perturbation.x0_sigma > 0.0 {
-                X0_NS_PER_SAMPLE_STATE * (n * m * states) as f64
+                X0_NS_PER_SAMPLE_STATE * (n * m * ss.states()) as f64
             } else {
                 0.0
             };

@@ -524,7 +524,9 @@ pub fn kernel_for(
     plant: &ilc_core::DiscretePlant,
     n_samples: usize,
 ) -> ilc_core::Kernel {
-    let (n, m, r) = (plant.n_states(), plant.n_outputs(), plant.n_inputs());
+    // The state-space kernel runs on the structural states only (its cost is theirs).
+    let n = plant.structural_states().len();
+    let (m, r) = (plant.n_outputs(), plant.n_inputs());
     choose(kernel, &KernelCost::estimate(n_samples, Some(n), m, r))
 }
 

@@ -18,6 +18,21 @@ pub fn e3(n: usize) -> DiscretePlant {
     .unwrap()
 }
 
+/// E3 with both states driven (B = [1, 1]^T): a minimal second-order plant of E3's shape. E3
+/// itself has an uncontrollable state, which the state-space kernel drops (it runs E3 as a
+/// first-order recursion), so this is the plant for figures "at n = 2".
+pub fn e3_minimal2(n: usize) -> DiscretePlant {
+    ContinuousPlant::from_rows(
+        &[vec![-2.0, 3.0], vec![0.0, 1.0]],
+        &[vec![1.0], vec![1.0]],
+        &[vec![2.0, 0.0]],
+        &[vec![1.0]],
+    )
+    .unwrap()
+    .zoh(2.0 / (n - 1) as f64)
+    .unwrap()
+}
+
 /// `jobs` fast-law jobs on E3 sharing one structured operator (Lp1 from 0 to 0.6).
 pub struct E3Jobs {
     pub op: Operator,
@@ -27,6 +42,11 @@ pub struct E3Jobs {
 
 impl E3Jobs {
     pub fn new(n: usize, jobs: usize) -> Self {
+        Self::on(&e3(n), n, jobs)
+    }
+
+    /// The same jobs on another SISO plant.
+    pub fn on(plant: &DiscretePlant, n: usize, jobs: usize) -> Self {
         let laws: Vec<NormalisedLaw> = (0..jobs)
             .map(|j| {
                 let gains = Gains {
@@ -38,7 +58,7 @@ impl E3Jobs {
                 Law::Fast.normalise(&gains, 1, 1).unwrap()
             })
             .collect();
-        let op = Operator::new_structured(&e3(n), n, Lead::Auto, &laws[0].k2).unwrap();
+        let op = Operator::new_structured(plant, n, Lead::Auto, &laws[0].k2).unwrap();
         let yd = Mat::from_fn(n, 1, |i, _| (5.0 * i as f64 * 0.01).sin());
         Self { op, laws, yd }
     }

@@ -629,16 +629,33 @@ fn recur_shape<const W: usize>(
 
 impl StateSpaceLanes {
     /// A kernel for `op`'s plant and K2 (reads only the plant, K2 and (I + D K2)^-1: no lifted matrix).
+    ///
+    /// The recursion runs on the plant's [`structural_states`](crate::structural_states) only
+    /// (E3: one of its two states), which gives the same finite results to the bit for fewer
+    /// operations: the free response of x0 is not part of these recursions (it is in r).
     pub fn new(op: &Operator) -> Self {
         let p = op.plant();
+        let keep = p.structural_states();
+        let (a, b, c) = (p.a(), p.b(), p.c());
+        let a_kept = keep
+            .iter()
+            .flat_map(|&i| keep.iter().map(move |&j| a[(i, j)]))
+            .collect();
+        let b_kept = keep
+            .iter()
+            .flat_map(|&i| (0..b.ncols()).map(move |k| b[(i, k)]))
+            .collect();
+        let c_kept = (0..c.nrows())
+            .flat_map(|l| keep.iter().map(move |&j| c[(l, j)]))
+            .collect();
         Self {
             k: Coefficients {
-                n: p.n_states(),
+                n: keep.len(),
                 m: p.n_outputs(),
                 r: p.n_inputs(),
-                a: flat(p.a()),
-                b: flat(p.b()),
-                c: flat(p.c()),
+                a: a_kept,
+                b: b_kept,
+                c: c_kept,
                 d: flat(p.d()),
                 k2: flat(op.k2()),
                 m0_inv: flat(op.feedthrough_inv()),

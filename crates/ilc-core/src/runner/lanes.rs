@@ -275,6 +275,10 @@ impl<const W: usize> TrialNorms for LaneNorms<'_, W> {
         let p = if let Norm::Lp(p) = norm { p } else { 1.0 };
         if direct.is_finite() && direct > LP_DIRECT_FLOOR {
             lp_root(direct, self.dt, p)
+        } else if direct == 0.0 && s.sup == 0.0 {
+            // Every sample exactly zero (a job converged to the last bit): what the general
+            // way returns, without its pass over the samples.
+            lp_root(0.0, self.dt, p)
         } else {
             self.general(norm, part)
         }
