@@ -743,8 +743,8 @@ fn structurally_dropped_states_change_no_result() {
                 reference: case.reference.as_ref(),
                 initial_input: Some(case.initial_input.as_ref()),
                 x0: Some(x0),
-                law: &law,
-                settings: &settings,
+                law,
+                settings,
                 seed: 5,
             }
         }
@@ -795,4 +795,49 @@ fn e3_runs_on_one_structural_state() {
         random_case(3).plant.structural_states().len(),
         random_case(3).plant.n_states()
     );
+}
+
+/// A plant whose input reaches no state (B = 0: only the feed-through acts) runs on zero
+/// structural states and still agrees with the dense kernel on every trial.
+#[test]
+fn a_plant_no_input_reaches_runs_on_no_state() {
+    let n = 40;
+    let plant = DiscretePlant::from_rows(
+        &[vec![0.5, 0.1], vec![0.0, -0.3]],
+        &[vec![0.0], vec![0.0]],
+        &[vec![1.0, 2.0]],
+        &[vec![0.8]],
+        0.05,
+    )
+    .unwrap();
+    assert!(plant.structural_states().is_empty());
+    let gains = Gains {
+        lp1: Gain::Scalar(0.5),
+        ld1: Gain::Scalar(0.1),
+        lp2: Gain::Scalar(0.2),
+        ld2: Gain::Scalar(0.05),
+    };
+    let law = Law::Fast.normalise(&gains, 1, 1).unwrap();
+    let op = Operator::new_structured(&plant, n, Lead::Auto, &law.k2).unwrap();
+    let settings = record_all(12);
+    let yd = Mat::from_fn(n, 1, |i, _| (0.3 * i as f64).sin());
+    let x0 = [0.2, -0.1];
+    let job = JobInput {
+        reference: yd.as_ref(),
+        initial_input: None,
+        x0: Some(&x0),
+        law: &law,
+        settings: &settings,
+        seed: 1,
+    };
+    let ss = run_with(Kernel::StateSpace, &op, std::slice::from_ref(&job));
+    let dense = run_with(Kernel::DenseLifted, &op, &[job]);
+    assert_eq!(ss[0].kernel, Kernel::StateSpace.name());
+    for (c_ss, c_dense) in ss[0].curves.iter().zip(&dense[0].curves) {
+        for (a, b) in c_ss.iter().zip(c_dense) {
+            let scale = b.abs().max(c_dense[0].abs());
+            assert!((a - b).abs() <= 1e-9 * scale, "{a} vs dense {b}");
+        }
+    }
+    assert_eq!(ss[0].trials_run, 12);
 }

@@ -491,9 +491,7 @@ fn structural_states_match_the_pattern_powers() {
             obs += &oterm;
         }
         let want: Vec<usize> = (0..n)
-            .filter(|&j| {
-                (0..r).any(|k| reach[(j, k)] != 0.0) && (0..m).any(|l| obs[(l, j)] != 0.0)
-            })
+            .filter(|&j| (0..r).any(|k| reach[(j, k)] != 0.0) && (0..m).any(|l| obs[(l, j)] != 0.0))
             .collect();
         let got = structural_states(
             n,

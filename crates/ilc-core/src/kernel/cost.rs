@@ -37,7 +37,8 @@ pub struct KernelCost {
 
 impl KernelCost {
     /// Estimates for N samples, m outputs, r inputs and `n_states` (`None`: only Markov
-    /// parameters are known).
+    /// parameters are known). Pass the structural order ([`crate::structural_states`]): the
+    /// state-space kernel's recursion runs on those states only.
     pub fn estimate(n_samples: usize, n_states: Option<usize>, m: usize, r: usize) -> Self {
         let (nf, mf, rf) = (n_samples as f64, m as f64, r as f64);
         let dense_bytes = (n_samples * m)
