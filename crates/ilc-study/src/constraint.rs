@@ -158,11 +158,21 @@ fn lex(s: &str) -> Result<Vec<(usize, Tok)>, ConstraintError> {
     Ok(out)
 }
 
+/// Deepest nesting of parentheses, calls, `not` and unary `-`/`^` a constraint may have. The
+/// parser and the evaluator recurse once per level, so without a limit a long enough chain
+/// (`not not not ...`) overflows the stack and aborts the process.
+pub const MAX_NESTING: usize = 64;
+
+/// Most tokens a constraint may have (operator chains nest the evaluator one level per
+/// operator, so their length is bounded too).
+pub const MAX_TOKENS: usize = 1000;
+
 struct Parser<'a> {
     toks: Vec<(usize, Tok)>,
     pos: usize,
     vars: &'a [&'a str],
     end_col: usize,
+    depth: usize,
 }
 
 impl Parser<'_> {
@@ -177,6 +187,16 @@ impl Parser<'_> {
             column: self.col(),
             message: message.into(),
         })
+    }
+    /// Enters one more level of nesting ([`MAX_NESTING`] at most).
+    fn enter(&mut self) -> Result<(), ConstraintError> {
+        self.depth += 1;
+        if self.depth > MAX_NESTING {
+            return self.err(format!(
+                "the constraint nests more than {MAX_NESTING} levels (parentheses, calls, `not`, unary `-` and `^` count); write it more simply"
+            ));
+        }
+        Ok(())
     }
     fn is_word(&self, w: &str) -> bool {
         matches!(self.peek(), Some(Tok::Ident(s)) if s == w)
@@ -206,21 +226,27 @@ impl Parser<'_> {
     fn not(&mut self) -> Result<Bool, ConstraintError> {
         if self.is_word("not") || self.is_op("!") {
             self.pos += 1;
-            return Ok(Bool::Not(Box::new(self.not()?)));
+            self.enter()?;
+            let inner = self.not()?;
+            self.depth -= 1;
+            return Ok(Bool::Not(Box::new(inner)));
         }
         // a parenthesised boolean: try it, fall back to a numeric comparison
         if self.peek() == Some(&Tok::LParen) {
-            let save = self.pos;
+            let (save, depth) = (self.pos, self.depth);
             self.pos += 1;
+            self.enter()?;
             if let Ok(b) = self.or() {
                 if self.peek() == Some(&Tok::RParen) {
                     self.pos += 1;
                     if !self.at_cmp() && !self.at_arith() {
+                        self.depth = depth;
                         return Ok(b);
                     }
                 }
             }
             self.pos = save;
+            self.depth = depth;
         }
         self.cmp()
     }
@@ -285,12 +311,17 @@ impl Parser<'_> {
     fn unary(&mut self) -> Result<Num, ConstraintError> {
         if self.is_op("-") {
             self.pos += 1;
-            return Ok(Num::Neg(Box::new(self.unary()?)));
+            self.enter()?;
+            let inner = self.unary()?;
+            self.depth -= 1;
+            return Ok(Num::Neg(Box::new(inner)));
         }
         let base = self.atom()?;
         if self.is_op("^") {
             self.pos += 1;
+            self.enter()?;
             let e = self.unary()?;
+            self.depth -= 1;
             return Ok(Num::Bin('^', Box::new(base), Box::new(e)));
         }
         Ok(base)
@@ -303,11 +334,13 @@ impl Parser<'_> {
             }
             Some(Tok::LParen) => {
                 self.pos += 1;
+                self.enter()?;
                 let e = self.sum()?;
                 if self.peek() != Some(&Tok::RParen) {
                     return self.err("expected `)`");
                 }
                 self.pos += 1;
+                self.depth -= 1;
                 Ok(e)
             }
             Some(Tok::Ident(name)) => {
@@ -326,6 +359,7 @@ impl Parser<'_> {
                         return self.err(format!("expected `(` after `{name}`"));
                     }
                     self.pos += 1;
+                    self.enter()?;
                     let mut args = vec![self.sum()?];
                     while self.peek() == Some(&Tok::Comma) {
                         self.pos += 1;
@@ -335,6 +369,7 @@ impl Parser<'_> {
                         return self.err("expected `,` or `)`");
                     }
                     self.pos += 1;
+                    self.depth -= 1;
                     let want = if matches!(f, Func::Min | Func::Max) {
                         2
                     } else {
@@ -372,11 +407,20 @@ impl Constraint {
     /// Parses `text`; `vars` are the names it may use, bound by position in [`Self::holds`].
     pub fn parse(text: &str, vars: &[&str]) -> Result<Self, ConstraintError> {
         let toks = lex(text)?;
+        if let Some((col, _)) = toks.get(MAX_TOKENS) {
+            return Err(ConstraintError {
+                column: *col,
+                message: format!(
+                    "the constraint is longer than {MAX_TOKENS} numbers, names and operators; split it into several constraints"
+                ),
+            });
+        }
         let mut p = Parser {
             toks,
             pos: 0,
             vars,
             end_col: text.chars().count() + 1,
+            depth: 0,
         };
         let expr = p.or()?;
         if p.pos != p.toks.len() {

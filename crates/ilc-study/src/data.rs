@@ -119,28 +119,80 @@ fn io_words(e: &std::io::Error) -> String {
 /// Reads a .npy file of f64 (or f32) values: shape (N,) for one output or (N, m) for m.
 pub(crate) fn load_npy(path: &Path, shown: &str) -> Result<Loaded, String> {
     use ndarray::{Array1, Array2};
-    use ndarray_npy::ReadNpyExt;
+    use ndarray_npy::{ReadNpyError, ReadNpyExt};
     let open =
         || std::fs::File::open(path).map_err(|e| format!("cannot read {shown}: {}", io_words(&e)));
-    let columns: Vec<Vec<f64>> = if let Ok(a) = Array2::<f64>::read_npy(open()?) {
-        a.columns().into_iter().map(|c| c.to_vec()).collect()
-    } else if let Ok(a) = Array1::<f64>::read_npy(open()?) {
-        vec![a.to_vec()]
-    } else if let Ok(a) = Array2::<f32>::read_npy(open()?) {
-        a.columns()
-            .into_iter()
-            .map(|c| c.iter().map(|v| f64::from(*v)).collect())
-            .collect()
-    } else {
-        match Array1::<f32>::read_npy(open()?) {
-            Ok(a) => vec![a.iter().map(|v| f64::from(*v)).collect()],
-            Err(e) => {
-                return Err(format!(
-                    "{} is not a 1-D or 2-D .npy array of float64/float32 ({e})",
-                    shown
-                ))
+    type Reader = fn(std::fs::File) -> Result<Vec<Vec<f64>>, ReadNpyError>;
+    let readers: [Reader; 4] = [
+        |f| {
+            Array2::<f64>::read_npy(f)
+                .map(|a| a.columns().into_iter().map(|c| c.to_vec()).collect())
+        },
+        |f| Array1::<f64>::read_npy(f).map(|a| vec![a.to_vec()]),
+        |f| {
+            Array2::<f32>::read_npy(f).map(|a| {
+                a.columns()
+                    .into_iter()
+                    .map(|c| c.iter().map(|v| f64::from(*v)).collect())
+                    .collect()
+            })
+        },
+        |f| Array1::<f32>::read_npy(f).map(|a| vec![a.iter().map(|v| f64::from(*v)).collect()]),
+    ];
+    let mut errors = Vec::new();
+    let mut read = None;
+    for r in readers {
+        match r(open()?) {
+            Ok(c) => {
+                read = Some(c);
+                break;
             }
+            Err(e) => errors.push(e),
         }
+    }
+    let Some(columns) = read else {
+        // Each attempt fails on the shape or the dtype it does not expect; the error of the
+        // attempt that matched both (truncated data, a bad header) is the one that says why.
+        let why = errors
+            .iter()
+            .find(|e| {
+                !matches!(
+                    e,
+                    ReadNpyError::WrongNdim(..) | ReadNpyError::WrongDescriptor(_)
+                )
+            })
+            .map(|e| match e {
+                ReadNpyError::MissingData => {
+                    "the file ends before the data its header describes (truncated?)".to_string()
+                }
+                ReadNpyError::ExtraBytes(n) => {
+                    format!("{n} bytes follow the data its header describes")
+                }
+                // a header parse error spans several lines; a diagnostic is one
+                other => other
+                    .to_string()
+                    .split_whitespace()
+                    .collect::<Vec<_>>()
+                    .join(" "),
+            })
+            .or_else(|| {
+                errors.iter().find_map(|e| match e {
+                    ReadNpyError::WrongNdim(_, k) if *k != 1 && *k != 2 => {
+                        Some(format!("it has {k} dimensions"))
+                    }
+                    _ => None,
+                })
+            })
+            .or_else(|| {
+                errors.iter().find_map(|e| match e {
+                    ReadNpyError::WrongDescriptor(d) => Some(format!("its dtype is {d}")),
+                    _ => None,
+                })
+            })
+            .unwrap_or_else(|| "it cannot be read".to_string());
+        return Err(format!(
+            "{shown} is not a 1-D or 2-D .npy array of float64/float32: {why}"
+        ));
     };
     if columns.is_empty() || columns[0].is_empty() {
         return Err(format!("{} holds no samples", shown));

@@ -340,7 +340,7 @@ pub(crate) fn resolve_grid(
             if errs.len() > before {
                 return None;
             }
-            match name {
+            let generated = match name {
                 "linspace" | "logspace" => {
                     if args.len() != 3 {
                         errs.push(Diagnostic::at(
@@ -469,7 +469,12 @@ pub(crate) fn resolve_grid(
                         seed,
                     }
                 }
+            };
+            if let Some(msg) = generated_problem(&generated) {
+                errs.push(Diagnostic::at(&gpath, msg));
+                return None;
             }
+            generated
         }
     };
     if errs.len() > before {
@@ -496,6 +501,82 @@ pub(crate) fn resolve_grid(
         return None;
     }
     Some(grid)
+}
+
+/// Generated grids are enumerated in full up to this many values (for non-finite and repeated values).
+const ENUMERATE_CAP: u64 = 1_000_000;
+
+/// Why the values a generator computes are unusable: one that is not finite (the arithmetic on
+/// huge ends overflows) or two that are equal (ends too close for the count in floating point;
+/// equal values would be the same jobs twice). Grids up to [`ENUMERATE_CAP`] values are checked
+/// value by value; larger linspace, logspace and range grids by their spacing against the
+/// rounding of their largest value (random draws that large are not checked for repeats).
+fn generated_problem(g: &Grid) -> Option<String> {
+    let n = g.len();
+    let repeated = |i: u64, j: u64| {
+        format!(
+            "values {i} and {j} of this grid are both {:?}: the ends are too close together for {n} distinct floating-point values; use fewer points or wider ends",
+            g.get(i)
+        )
+    };
+    if matches!(g, Grid::List(_)) {
+        return None;
+    }
+    if n <= ENUMERATE_CAP {
+        let mut seen: std::collections::HashMap<u64, u64> = std::collections::HashMap::new();
+        for i in 0..n {
+            let v = g.get(i);
+            if !v.is_finite() {
+                return Some(format!(
+                    "value {i} of this grid is {v}: the ends are too large to compute with; use smaller ends"
+                ));
+            }
+            if let Some(j) = seen.insert(v.to_bits(), i) {
+                return Some(repeated(j, i));
+            }
+        }
+        return None;
+    }
+    // NaN spacing (never from validated ends) counts as too close
+    let too_close =
+        |spacing: f64, scale: f64| spacing.is_nan() || spacing <= 8.0 * f64::EPSILON * scale;
+    match *g {
+        Grid::Linspace { start, stop, count } => {
+            let d = (count - 1) as f64;
+            let scale = start.abs().max(stop.abs());
+            if !((start.abs() + stop.abs()) * d).is_finite() {
+                Some(
+                    "the ends are too large to compute this many values with; use smaller ends"
+                        .into(),
+                )
+            } else if too_close((stop - start).abs() / d, scale) {
+                Some(format!("{count} values between {start} and {stop} are closer together than floating point resolves; use fewer points or wider ends"))
+            } else {
+                None
+            }
+        }
+        Grid::Logspace { start, stop, count } => {
+            let (a, b) = (start.ln(), stop.ln());
+            let scale = a.abs().max(b.abs()).max(1.0);
+            too_close((b - a).abs() / (count - 1) as f64, scale).then(|| {
+                format!("{count} values between {start} and {stop} are closer together than floating point resolves; use fewer points or wider ends")
+            })
+        }
+        Grid::Range { start, step, count } => {
+            let last = start + step * (count - 1) as f64;
+            let scale = start.abs().max(last.abs());
+            if !last.is_finite() {
+                Some("the values are too large to compute with; use smaller ends".into())
+            } else if too_close(step.abs(), scale) {
+                Some(format!("step {step} is below the floating-point resolution of values near {scale}; use a larger step"))
+            } else {
+                None
+            }
+        }
+        Grid::Random { low, high, .. } => (!(high - low).is_finite())
+            .then(|| "high - low is too large to compute with; use smaller bounds".to_string()),
+        Grid::List(_) => None,
+    }
 }
 
 /// FNV-1a of bytes: a stable hash for deriving per-field seeds (not for keys).

@@ -82,7 +82,15 @@ impl Shard {
                         problem: format!("is below SLURM_ARRAY_TASK_MIN={lo}"),
                     });
                 }
-                let span = hi - lo + 1;
+                let Some(span) = (hi - lo).checked_add(1) else {
+                    return Err(ShardError::BadSlurmVariable {
+                        variable: "SLURM_ARRAY_TASK_MAX",
+                        value: hi.to_string(),
+                        problem: format!(
+                            "with SLURM_ARRAY_TASK_MIN={lo} gives more than 2^64 array tasks"
+                        ),
+                    });
+                };
                 if let Some(c) = c {
                     if c != span {
                         return Err(ShardError::BadSlurmVariable {

@@ -761,46 +761,51 @@ fn resolve_plant(
     };
     let (dt, length) = (dt?, length?);
     // every (dt, length) pair must give a whole number of steps and N >= 2
-    let pairs = dt.len().saturating_mul(match &length {
-        Length::Horizon(g) | Length::Samples(g) => g.len(),
-    });
-    if pairs <= CHECK_CAP {
-        'pairs: for d in dt.iter() {
-            match &length {
-                Length::Horizon(h) => {
-                    for t in h.iter() {
-                        match samples_for(t, d) {
-                            None => {
-                                v.err(
-                                    &len_path,
-                                    format!(
-                                        "horizon {t} s is not a whole number of steps of dt = {d} s ({:.4} steps); choose T as a multiple of dt, or give samples = N instead",
-                                        t / d
-                                    ),
-                                );
-                                break 'pairs;
-                            }
-                            Some(n) if n < 2 => {
-                                v.err(&len_path, format!("horizon {t} s with dt = {d} s gives N = {n} sample(s); a trial needs at least 2"));
-                                break 'pairs;
-                            }
-                            Some(_) => {}
-                        }
-                    }
-                }
-                Length::Samples(g) => {
-                    if g.bounds().0 < 2.0 {
+    match &length {
+        Length::Horizon(h) => {
+            // All pairs when there are at most CHECK_CAP of them; otherwise every dt with the
+            // first horizon and every horizon with the first dt (which covers a grid on one axis
+            // with a single value on the other, the usual case).
+            let pairs: Box<dyn Iterator<Item = (f64, f64)> + '_> =
+                if dt.len().saturating_mul(h.len()) <= CHECK_CAP {
+                    Box::new(dt.iter().flat_map(|d| h.iter().map(move |t| (d, t))))
+                } else {
+                    let (d0, t0) = (dt.get(0), h.get(0));
+                    Box::new(
+                        dt.iter()
+                            .take(CHECK_CAP as usize)
+                            .map(move |d| (d, t0))
+                            .chain(h.iter().take(CHECK_CAP as usize).map(move |t| (d0, t))),
+                    )
+                };
+            for (d, t) in pairs {
+                match samples_for(t, d) {
+                    None => {
                         v.err(
                             &len_path,
-                            format!("samples must be at least 2, got {}", g.bounds().0),
+                            format!(
+                                "horizon {t} s is not a whole number of steps of dt = {d} s ({:.4} steps); choose T as a multiple of dt, or give samples = N instead",
+                                t / d
+                            ),
                         );
-                        break 'pairs;
+                        break;
                     }
-                    if g.bounds().1 >= u32::MAX as f64 {
-                        v.err(&len_path, "samples is too large");
-                        break 'pairs;
+                    Some(n) if n < 2 => {
+                        v.err(&len_path, format!("horizon {t} s with dt = {d} s gives N = {n} sample(s); a trial needs at least 2"));
+                        break;
                     }
+                    Some(_) => {}
                 }
+            }
+        }
+        Length::Samples(g) => {
+            if g.bounds().0 < 2.0 {
+                v.err(
+                    &len_path,
+                    format!("samples must be at least 2, got {}", g.bounds().0),
+                );
+            } else if g.bounds().1 >= u32::MAX as f64 {
+                v.err(&len_path, "samples is too large");
             }
         }
     }
@@ -880,6 +885,18 @@ fn quantity(v: &mut V<'_>, q: &RawQuantity, path: &FieldPath, unit: Unit) -> Opt
             return None;
         }
     };
+    if !val.is_finite() {
+        let canonical = match u.as_deref() {
+            Some("Hz" | "hz") => "rad/s",
+            Some("deg") => "rad",
+            _ => "",
+        };
+        v.err(
+            path,
+            format!("{num:?} {} is {val} {canonical} after conversion: too large to compute with; use a smaller value", u.as_deref().unwrap_or("")),
+        );
+        return None;
+    }
     Some(crate::grid::normalise_zero(val))
 }
 
@@ -1437,8 +1454,10 @@ fn resolve_law(v: &mut V<'_>, l: RawLaw, lp: &FieldPath) -> Option<LawSpec> {
             v.err(&gp, "this law's gain grid has more than 2^64 points");
             return None;
         }
+        // The first accepted point ends the scan; only a grid the constraints (nearly) empty is
+        // walked in full, as counting its jobs does anyway.
         Some(n)
-            if !spec.constraints.is_empty() && n <= CHECK_CAP * 10 && spec.count() == Some(0) =>
+            if !spec.constraints.is_empty() && !(0..n).any(|i| spec.accepts(&spec.point(i))) =>
         {
             v.err(
                 &lp.key("constraints"),
@@ -1474,6 +1493,25 @@ fn pnorm(v: &mut V<'_>, p: &RawP, path: &FieldPath) -> Option<PNorm> {
             );
             None
         }
+    }
+}
+
+/// Longest column-name suffix of a recorded norm (ilc-store's `NormSet` refuses longer ones).
+const MAX_NORM_SUFFIX: usize = 48;
+
+/// A recorded p or lambda names result columns (`err_lp_3_5`, `final_err_lambda_5`) by its
+/// decimal digits: a value with too many of them cannot name a column.
+fn column_suffix_fits(v: &mut V<'_>, path: &FieldPath, what: &str, prefix: &str, x: f64) {
+    let digits = format!("{x}");
+    if prefix.len() + digits.len() > MAX_NORM_SUFFIX {
+        v.err(
+            path,
+            format!(
+                "{what} = {x:e} has {} characters in decimal ({digits:.20}...), too many to name its result columns (at most {}); use a value with fewer digits",
+                digits.len(),
+                MAX_NORM_SUFFIX - prefix.len()
+            ),
+        );
     }
 }
 
@@ -1527,6 +1565,9 @@ fn resolve_run(v: &mut V<'_>, r: RawRun, rp: &FieldPath, plants: &[ResolvedPlant
         let mut out = Vec::new();
         for (i, p) in ns.iter().enumerate() {
             if let Some(p) = pnorm(v, p, &rp.key("norms").index(i)) {
+                if let PNorm::P(x) = p {
+                    column_suffix_fits(v, &rp.key("norms").index(i), "p", "lp_", x);
+                }
                 if out.contains(&p) {
                     v.err(
                         &rp.key("norms").index(i),
@@ -1552,6 +1593,7 @@ fn resolve_run(v: &mut V<'_>, r: RawRun, rp: &FieldPath, plants: &[ResolvedPlant
                     format!("lambda = {l} is listed twice"),
                 );
             } else {
+                column_suffix_fits(v, &rp.key("lambdas").index(i), "lambda", "lambda_", *l);
                 out.push(*l);
             }
         }
@@ -1721,9 +1763,58 @@ fn resolve_output(
     }
 }
 
+/// Why a closed-form signal may not be finite on [0, t_end]: a bound on |yd(t)| (or on a sine's
+/// argument) that overflows. `None` when every sample is finite.
+fn overflow_on(signal: &Signal, t_end: f64) -> Option<String> {
+    let sines = |terms: &[SineTerm], offset: f64| {
+        let bound = terms
+            .iter()
+            .fold(offset.abs(), |b, t| b + t.amplitude.abs());
+        if !bound.is_finite() {
+            return Some(format!("|offset| + the amplitudes add up to {bound}, so yd(t) can overflow; use smaller amplitudes"));
+        }
+        terms.iter().find_map(|t| {
+            let arg = t.omega.abs() * t_end + t.phase.abs();
+            (!arg.is_finite()).then(|| format!("omega t + phase = {} rad/s x {t_end} s + {} rad overflows, so sin() of it is not a number; use a smaller frequency", t.omega, t.phase))
+        })
+    };
+    match signal {
+        Signal::Sine { term, offset } => sines(std::slice::from_ref(term), *offset),
+        Signal::SumOfSines { terms, offset } => sines(terms, *offset),
+        Signal::Polynomial { coefficients } => {
+            let bound = coefficients
+                .iter()
+                .rev()
+                .fold(0.0, |acc, c| acc * t_end + c.abs());
+            (!bound.is_finite()).then(|| format!("|c0| + |c1| t + ... reaches {bound} at t = {t_end} s, so yd(t) can overflow; use smaller coefficients"))
+        }
+        Signal::PiecewiseConstant { .. } | Signal::Data { .. } => None,
+    }
+}
+
 /// Checks that need plants, references and laws together.
 fn cross_check(v: &mut V<'_>, plants: &[ResolvedPlant], refs: &[Reference], laws: &[LawSpec]) {
     let rp = FieldPath::root().key("references");
+    let mut overflowing = HashSet::new();
+    for (i, (p, _)) in plants.iter().enumerate() {
+        // the last sample time of the plant's longest trial
+        let t_end = (0..p.sampling_len().unwrap_or(0).min(CHECK_CAP))
+            .map(|k| p.sampling(k))
+            .map(|s| s.n_samples.saturating_sub(1) as f64 * s.dt)
+            .fold(0.0, f64::max);
+        for (j, rf) in refs.iter().enumerate() {
+            if overflowing.contains(&j) {
+                continue;
+            }
+            if let Some(why) = overflow_on(&rf.signal, t_end) {
+                v.err(
+                    &rp.index(j),
+                    format!("is not finite on the time grid of plants[{i}] (`{}`, t up to {t_end} s): {why}", p.name),
+                );
+                overflowing.insert(j);
+            }
+        }
+    }
     for (i, (p, origin)) in plants.iter().enumerate() {
         let ss = p.base.state_space();
         let (m, r) = (ss.outputs(), ss.inputs());

@@ -384,3 +384,92 @@ fn shard_zero_of_zero() {
 fn shard_auto_outside_slurm() {
     insta::assert_snapshot!(Shard::from_slurm(|_| None).unwrap_err().to_string());
 }
+
+#[test]
+fn constraint_nested_too_deep() {
+    // Without a limit, parsing recursed once per `not` and overflowed the stack (an abort).
+    let deep = format!("{}lp1 > 0", "not ".repeat(100));
+    insta::assert_snapshot!(error(&replace(
+        "ld2 = 0.1 }",
+        &format!("ld2 = 0.1 }}\nconstraints = [\"{deep}\"]")
+    )));
+}
+
+#[test]
+fn constraint_too_long() {
+    let long = format!("lp1{} > 0", " + 1".repeat(600));
+    insta::assert_snapshot!(error(&replace(
+        "ld2 = 0.1 }",
+        &format!("ld2 = 0.1 }}\nconstraints = [\"{long}\"]")
+    )));
+}
+
+#[test]
+fn generated_grid_with_repeated_values() {
+    // Equal values are the same jobs twice: the run used to stop at the second with a store error.
+    insta::assert_snapshot!(error(&replace(
+        "lp1 = 0.3",
+        "lp1 = { linspace = [1, 1.0000000000000002, 5] }"
+    )));
+}
+
+#[test]
+fn generated_grid_that_overflows() {
+    insta::assert_snapshot!(error(&replace(
+        "lp1 = 0.3",
+        "lp1 = { linspace = [1e308, 1.7e308, 3] }"
+    )));
+}
+
+#[test]
+fn frequency_that_overflows_in_rad_per_s() {
+    insta::assert_snapshot!(error(&replace("\"5 rad/s\"", "\"1e308 Hz\"")));
+}
+
+#[test]
+fn reference_that_overflows_on_the_grid() {
+    insta::assert_snapshot!(error(&replace(
+        "amplitude = 1",
+        "amplitude = 1e308\noffset = 1e308"
+    )));
+}
+
+#[test]
+fn norm_exponents_too_long_to_name_a_column() {
+    insta::assert_snapshot!(error(&replace(
+        "max_trials = 20",
+        "max_trials = 20\nnorms = [1e300]\nlambdas = [1e-300]"
+    )));
+}
+
+#[test]
+fn horizon_not_whole_steps_of_a_dt_grid_larger_than_the_check_cap() {
+    // More than 10^6 (dt, horizon) pairs used to skip the check: the jobs ran with N = 0.
+    insta::assert_snapshot!(error(&replace(
+        "dt = 0.01",
+        "dt = { linspace = [0.01, 0.02, 1000001] }"
+    )));
+}
+
+#[test]
+fn constraints_that_drop_every_point_of_a_large_grid() {
+    // Over 10^7 points the check was skipped: `check` said ok (0 jobs) and `run` did nothing.
+    insta::assert_snapshot!(error(
+        &replace(
+            "lp1 = 0.3, ld1 = 0.1",
+            "lp1 = { linspace = [0, 1, 100000] }, ld1 = { linspace = [0, 1, 101] }"
+        )
+        .replace("ld2 = 0.1 }", "ld2 = 0.1 }\nconstraints = [\"lp1 > 2\"]")
+    ));
+}
+
+#[test]
+fn shard_auto_with_an_array_of_more_than_2_64_tasks() {
+    let err = Shard::from_slurm(|v| match v {
+        "SLURM_ARRAY_TASK_ID" | "SLURM_ARRAY_TASK_MIN" => Some("0".into()),
+        "SLURM_ARRAY_TASK_MAX" => Some(u64::MAX.to_string()),
+        _ => None,
+    })
+    .unwrap_err();
+    insta::assert_snapshot!(err.to_string());
+}

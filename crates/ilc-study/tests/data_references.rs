@@ -85,3 +85,59 @@ fn a_csv_with_one_column_too_few_is_refused_with_the_plant_named() {
         "mimo.toml:17:8: references[0].path: has 1 column(s) but plants[0] (`two-by-two`) has 2 output(s); give one column per output"
     );
 }
+
+#[test]
+fn a_damaged_npy_file_is_refused_with_what_is_wrong_with_it() {
+    use ndarray::Array1;
+    use ndarray_npy::WriteNpyExt;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("yd.npy");
+    let mut good = Vec::new();
+    Array1::from(vec![0.5f64; 3]).write_npy(&mut good).unwrap();
+    let text = MIMO
+        .replace(
+            "[[references]]\nname = \"from-csv\"\nkind = \"csv\"\npath = \"data/yd.csv\"\n",
+            "",
+        )
+        .replace("A = [[-1, 0], [0, -2]]", "A = [[-1]]")
+        .replace("B = [[1, 0], [0, 1]]", "B = [[1]]")
+        .replace("C = [[1, 0], [0, 1]]", "C = [[1]]")
+        .replace("D = [[0.5, 0], [0, 0.5]]", "D = [[0.5]]");
+    Study::from_toml(&text, Path::new("mimo.toml"), dir.path()).unwrap_err();
+    std::fs::write(&path, &good).unwrap();
+    Study::from_toml(&text, Path::new("mimo.toml"), dir.path()).unwrap();
+    let cases: [(&str, Vec<u8>, &str); 3] = [
+        (
+            "truncated",
+            good[..good.len() - 8].to_vec(),
+            "the file ends before the data its header describes (truncated?)",
+        ),
+        (
+            "extra bytes",
+            [good.as_slice(), &[0u8; 16]].concat(),
+            "16 bytes follow the data its header describes",
+        ),
+        (
+            "three dimensions",
+            {
+                let mut v = Vec::new();
+                ndarray::Array3::from_elem((3, 1, 1), 0.5f64)
+                    .write_npy(&mut v)
+                    .unwrap();
+                v
+            },
+            "it has 3 dimensions",
+        ),
+    ];
+    for (what, bytes, why) in cases {
+        std::fs::write(&path, bytes).unwrap();
+        let e = Study::from_toml(&text, Path::new("mimo.toml"), dir.path())
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            format!("mimo.toml:17:8: references[0].path: yd.npy is not a 1-D or 2-D .npy array of float64/float32: {why}"),
+            "{what}"
+        );
+    }
+}
