@@ -47,6 +47,16 @@ pub enum StoreError {
         /// One foreign entry found in it.
         entry: String,
     },
+    /// The results path is a file, or lies under a file: it cannot be a results folder.
+    #[error(
+        "{} is not a folder (it, or a folder above it, is a file); a results folder is a directory: \
+         choose another path with --out (or [output] dir)",
+        path.display()
+    )]
+    NotAFolder {
+        /// The path given as the results folder.
+        path: PathBuf,
+    },
     /// A folder opened for reading has no results manifest.
     #[error("{} holds no ilc-sweep results (no _manifest/manifest.json); check the path, or run the study first", dir.display())]
     NoResults {

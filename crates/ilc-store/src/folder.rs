@@ -41,6 +41,11 @@ pub(crate) fn classify(dir: &Path) -> Result<FolderKind> {
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(FolderKind::Missing),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            return Err(StoreError::NotAFolder {
+                path: dir.to_path_buf(),
+            })
+        }
         Err(e) => return Err(io_err("list", dir)(e)),
     };
     for entry in entries {
@@ -298,6 +303,9 @@ pub(crate) fn known_writers(dir: &Path) -> Result<Vec<String>> {
     Ok(ids)
 }
 
+/// Largest capacity reserved up front from a count a manifest states (more grows as keys are read).
+pub(crate) const CAPACITY_HINT_CAP: u64 = 1 << 20;
+
 /// Committed job keys: the `job_key` column of every committed `jobs` part (the jobs table is the one
 /// source of truth). Also returns how many keys occurred more than once (0 unless files were edited).
 pub(crate) fn load_keys(
@@ -305,7 +313,8 @@ pub(crate) fn load_keys(
     manifest: &Manifest,
     schemas: &TableSchemas,
 ) -> Result<(HashSet<JobKey>, u64)> {
-    let mut keys = HashSet::with_capacity(manifest.committed_jobs as usize);
+    // The count is only a capacity hint: a hand-edited manifest may claim any number.
+    let mut keys = HashSet::with_capacity(manifest.committed_jobs.min(CAPACITY_HINT_CAP) as usize);
     let mut duplicates = 0;
     for part in manifest.parts(Table::Jobs) {
         let mut path = table_dir(dir, Table::Jobs).join(&part.file);

@@ -22,6 +22,12 @@ use crate::layout::{
 };
 use crate::schema::{NormSet, SignalLayout, Table, SCHEMA_VERSION};
 
+/// Largest `generation` or `next_part` a manifest may record (2^62: far beyond any run, far from overflow).
+const MAX_COUNTER: u64 = 1 << 62;
+
+/// Most signal channels (plant outputs or inputs) a manifest may record.
+pub const MAX_SIGNAL_CHANNELS: usize = 1 << 16;
+
 /// Value of [`Manifest::format`]: what makes a folder recognisably an ilc-sweep results folder.
 pub const FORMAT: &str = "ilc-sweep-results";
 
@@ -141,6 +147,8 @@ fn read_manifest_file(path: &Path) -> Result<Option<Manifest>> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        // `_manifest` (or the folder itself) is a file: there is no manifest here.
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => return Ok(None),
         Err(e) => return Err(io_err("read", path)(e)),
     };
     let manifest: Manifest =
@@ -153,6 +161,52 @@ fn read_manifest_file(path: &Path) -> Result<Option<Manifest>> {
             path: path.to_path_buf(),
             reason: format!("format is `{}`, not `{FORMAT}`", manifest.format),
         });
+    }
+    // Every commit adds one to `generation` and every part to `next_part`; values near 2^64 (only
+    // a hand edit makes them) would overflow there instead of failing here.
+    for (what, n) in [
+        ("generation", manifest.generation),
+        ("next_part", manifest.next_part),
+    ] {
+        if n > MAX_COUNTER {
+            return Err(StoreError::CorruptManifest {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "{what} is {n}, beyond any count a writer reaches (at most {MAX_COUNTER})"
+                ),
+            });
+        }
+    }
+    // `committed_jobs` is the number of rows of the committed jobs parts; a manifest that says
+    // otherwise was edited (and its count would size tables and add up with other writers').
+    let rows = manifest
+        .jobs_parts
+        .iter()
+        .try_fold(0u64, |acc, p| acc.checked_add(p.rows));
+    if rows != Some(manifest.committed_jobs) {
+        return Err(StoreError::CorruptManifest {
+            path: path.to_path_buf(),
+            reason: match rows {
+                Some(r) => format!(
+                    "committed_jobs is {} but its jobs parts hold {r} rows",
+                    manifest.committed_jobs
+                ),
+                None => "the row counts of its jobs parts add up to more than 2^64".to_string(),
+            },
+        });
+    }
+    // The channel counts size the signals table's schema (one column per channel): a hand-edited
+    // count of 10^9 would otherwise build a billion column names before anything is read.
+    for (what, n) in [
+        ("signals.outputs", manifest.signals.outputs),
+        ("signals.inputs", manifest.signals.inputs),
+    ] {
+        if !(1..=MAX_SIGNAL_CHANNELS).contains(&n) {
+            return Err(StoreError::CorruptManifest {
+                path: path.to_path_buf(),
+                reason: format!("{what} is {n}, not a channel count in 1..={MAX_SIGNAL_CHANNELS}"),
+            });
+        }
     }
     Ok(Some(manifest))
 }
@@ -265,8 +319,8 @@ pub(crate) fn union_manifest(dir: &Path, live: &[(String, Manifest)]) -> Result<
     let mut union = base.clone();
     for (id, m) in &live[1..] {
         check_same_study(dir, (id, m), (base_id, base))?;
-        union.generation += m.generation;
-        union.committed_jobs += m.committed_jobs;
+        union.generation = union.generation.saturating_add(m.generation);
+        union.committed_jobs = union.committed_jobs.saturating_add(m.committed_jobs);
         union.jobs_parts.extend(m.jobs_parts.iter().cloned());
         union.curves_parts.extend(m.curves_parts.iter().cloned());
         union.signals_parts.extend(m.signals_parts.iter().cloned());

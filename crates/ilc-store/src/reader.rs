@@ -73,7 +73,8 @@ impl ResultsReader {
     pub fn committed_keys_by_writer(&self) -> Result<Vec<(String, Vec<JobKey>)>> {
         let mut out = Vec::with_capacity(self.writers.len());
         for (id, m) in &self.writers {
-            let mut keys = Vec::with_capacity(m.committed_jobs as usize);
+            let mut keys =
+                Vec::with_capacity(m.committed_jobs.min(crate::folder::CAPACITY_HINT_CAP) as usize);
             for p in m.parts(Table::Jobs) {
                 keys.extend(read_job_keys(
                     &self.part_path(Table::Jobs, &p.file),

@@ -184,3 +184,97 @@ fn another_study_is_refused_without_fresh_and_nothing_changes() {
         4
     );
 }
+
+#[test]
+fn a_path_that_is_a_file_or_under_a_file_is_refused_as_not_a_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("study.toml");
+    std::fs::write(&file, b"[study]\n").unwrap();
+    for dir in [file.clone(), file.join("results")] {
+        for mode in [OpenMode::Fresh, OpenMode::Resume] {
+            let err =
+                ResultsWriter::open(&dir, spec("h", SISO), mode, small_options()).unwrap_err();
+            assert!(
+                matches!(&err, StoreError::NotAFolder { path } if *path == dir),
+                "{}: {err}",
+                dir.display()
+            );
+            assert!(err.to_string().contains("--out"), "{err}");
+        }
+        // Reading it is "no results here", not an I/O failure.
+        let err = ResultsReader::open(&dir).unwrap_err();
+        assert!(matches!(err, StoreError::NoResults { .. }), "{err}");
+    }
+    assert_eq!(std::fs::read(&file).unwrap(), b"[study]\n");
+}
+
+/// Edits the `main` manifest of `dir` as JSON.
+fn edit_manifest(dir: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let path = dir.join("_manifest").join("manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut m);
+    std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+}
+
+#[test]
+fn hand_edited_counts_in_a_manifest_are_reported_not_panicked_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good = tmp.path().join("good");
+    write_jobs(&good, spec("h", SISO), 0..3);
+    type Edit = fn(&mut serde_json::Value);
+    let cases: [(&str, Edit, &str); 5] = [
+        (
+            "committed_jobs",
+            |m| m["committed_jobs"] = u64::MAX.into(),
+            "committed_jobs",
+        ),
+        (
+            "generation",
+            |m| m["generation"] = u64::MAX.into(),
+            "generation",
+        ),
+        (
+            "next_part",
+            |m| m["next_part"] = u64::MAX.into(),
+            "next_part",
+        ),
+        (
+            "outputs",
+            |m| m["signals"]["outputs"] = 1_000_000_000u64.into(),
+            "signals.outputs",
+        ),
+        (
+            "inputs",
+            |m| m["signals"]["inputs"] = 0.into(),
+            "signals.inputs",
+        ),
+    ];
+    for (name, edit, needle) in cases {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        for e in walk(&good) {
+            let to = dir.join(e.strip_prefix(&good).unwrap());
+            if e.is_dir() {
+                std::fs::create_dir_all(&to).unwrap();
+            } else {
+                std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+                std::fs::copy(&e, &to).unwrap();
+            }
+        }
+        edit_manifest(&dir, edit);
+        let before = listing(&dir);
+        let err = ResultsReader::open(&dir).unwrap_err();
+        assert!(
+            matches!(&err, StoreError::CorruptManifest { reason, .. } if reason.contains(needle)),
+            "{name}: {err}"
+        );
+        let err = ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, small_options())
+            .unwrap_err();
+        assert!(
+            matches!(&err, StoreError::CorruptManifest { reason, .. } if reason.contains(needle)),
+            "{name}: {err}"
+        );
+        assert_eq!(listing(&dir), before, "{name}: the folder changed");
+    }
+}
