@@ -381,6 +381,44 @@ fn resolve_plants(
             out.push(r);
         }
     }
+    // a family point, scale or realisation can overflow a matrix entry (w0 = 1e200 squares to
+    // inf): such a model cannot be discretised or simulated
+    'plants: for (i, (p, _)) in out.iter().enumerate() {
+        for f in 0..p.family_len().unwrap_or(0).min(CHECK_CAP) {
+            let point = p.point(i, f);
+            let ss = point.model.state_space();
+            let names = if matches!(point.model, PlantModel::Discrete { .. }) {
+                ["Ad", "Bd", "C", "D"]
+            } else {
+                ["A", "B", "C", "D"]
+            };
+            for (name, m) in names.iter().zip([&ss.a, &ss.b, &ss.c, &ss.d]) {
+                let bad = (0..m.rows)
+                    .flat_map(|r| (0..m.cols).map(move |c| (r, c)))
+                    .find(|&(r, c)| !m.get(r, c).is_finite());
+                if let Some((r, c)) = bad {
+                    let which = if point.params.is_empty() {
+                        "the realised model".to_string()
+                    } else {
+                        let ps: Vec<String> = point
+                            .params
+                            .iter()
+                            .map(|(k, x)| format!("{k} = {x:?}"))
+                            .collect();
+                        format!("the model at {}", ps.join(", "))
+                    };
+                    v.err(
+                        &at.index(i),
+                        format!(
+                            "{which} has {name}[{r}][{c}] = {}: the parameters overflow; use smaller values",
+                            m.get(r, c)
+                        ),
+                    );
+                    continue 'plants;
+                }
+            }
+        }
+    }
     // the same model and sampling twice would give duplicate job keys
     let total: u64 = out
         .iter()

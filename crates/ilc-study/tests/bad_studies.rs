@@ -473,3 +473,12 @@ fn shard_auto_with_an_array_of_more_than_2_64_tasks() {
     .unwrap_err();
     insta::assert_snapshot!(err.to_string());
 }
+
+#[test]
+fn family_parameters_that_overflow_the_realised_model() {
+    // w0^2 overflows: the job ran as an invalid_input row "matrix A has a non-finite entry".
+    insta::assert_snapshot!(error(&replace(
+        "kind = \"continuous\"\nA = [[-2, 3], [0, 1]]\nB = [[1], [0]]\nC = [[2, 0]]\nD = [[1]]",
+        "kind = \"second-order\"\nkappa = 1\nw0 = [2, 1e200]\ndelta = 0.5"
+    )));
+}
