@@ -16,7 +16,7 @@ use std::process::ExitCode;
 use ilc_engine::EngineError;
 use ilc_slurm::SlurmError;
 use ilc_store::StoreError;
-use ilc_study::{ShardError, StudyError};
+use ilc_study::{CountOverflow, ShardError, StudyError};
 
 /// A documented exit status.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,7 +59,11 @@ impl std::error::Error for UsageError {}
 /// Maps an error to its exit code by the types in its chain.
 pub fn classify(err: &anyhow::Error) -> Exit {
     for cause in err.chain() {
-        if cause.is::<StudyError>() || cause.is::<ShardError>() || cause.is::<UsageError>() {
+        if cause.is::<StudyError>()
+            || cause.is::<ShardError>()
+            || cause.is::<UsageError>()
+            || cause.is::<CountOverflow>()
+        {
             return Exit::BadInput;
         }
         if let Some(e) = cause.downcast_ref::<StoreError>() {
@@ -71,7 +75,9 @@ pub fn classify(err: &anyhow::Error) -> Exit {
                 | StoreError::SpecMismatch { .. }
                 | StoreError::WritersDisagree { .. }
                 | StoreError::FreshNeedsMainWriter { .. }
-                | StoreError::BadWriterId { .. } => Exit::BadInput,
+                | StoreError::BadWriterId { .. }
+                | StoreError::InvalidNormName { .. }
+                | StoreError::NotAFolder { .. } => Exit::BadInput,
                 StoreError::Internal { .. } => Exit::Internal,
                 _ => Exit::Io,
             };

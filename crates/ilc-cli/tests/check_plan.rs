@@ -203,3 +203,95 @@ fn bad_estimate_flags_are_exit_2() {
         .assert()
         .code(2);
 }
+
+/// A study whose plant cases times gain points exceed 2^64 (each factor alone fits).
+fn overflowing_study(dir: &std::path::Path) -> PathBuf {
+    let text = std::fs::read_to_string(minimal()).unwrap();
+    let text = format!(
+        "{text}\n[[plants]]\nname = \"family\"\nkind = \"second-order\"\nkappa = {{ linspace = [1, 2, 1000000000000] }}\nw0 = 3\ndelta = 0.5\n\n[[laws]]\nlaw = \"pd-type\"\ngains = {{ lp = {{ linspace = [2, 3, 1000000000000] }}, ld = 0 }}\n"
+    );
+    let path = dir.join("overflow.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_job_count_beyond_2_64_is_bad_input_for_every_command_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let study = overflowing_study(dir.path());
+    let out = dir.path().join("results");
+    for args in [
+        vec!["check"],
+        vec!["plan"],
+        vec!["run", "--progress", "none", "--out"],
+        vec!["slurm", "--shards", "2", "--max-array-size", "10", "--out"],
+    ] {
+        let mut c = cli();
+        c.arg(args[0]).arg(&study).args(&args[1..]);
+        if args.last() == Some(&"--out") {
+            c.arg(&out);
+        }
+        c.assert()
+            .code(2)
+            .stderr(predicate::str::contains("more than 2^64 jobs"));
+    }
+    assert!(!out.exists(), "a refused study created {}", out.display());
+}
+
+#[test]
+fn thread_counts_beyond_the_limit_are_usage_errors() {
+    for cmd in ["plan", "run"] {
+        cli()
+            .arg(cmd)
+            .arg(minimal())
+            .args(["--threads", "1000000"])
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains(
+                "--threads 1000000 is more than the 1024",
+            ));
+    }
+}
+
+#[test]
+fn slurm_refuses_shard_counts_that_would_write_millions_of_scripts() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("results");
+    // 4294967295 shards of at most 1001 tasks: 4.3 million sbatch scripts (gigabytes) were written.
+    cli()
+        .arg("slurm")
+        .arg(minimal())
+        .args([
+            "--shards",
+            "4294967295",
+            "--max-array-size",
+            "1001",
+            "--out",
+        ])
+        .arg(&out)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("job arrays"));
+    // More shards than the study's 6 jobs.
+    cli()
+        .arg("slurm")
+        .arg(minimal())
+        .args(["--shards", "7", "--max-array-size", "1001", "--out"])
+        .arg(&out)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("more than the study's 6 jobs"));
+    assert!(!out.join("_slurm").exists());
+    // An output path that is a file.
+    let file = dir.path().join("notes.txt");
+    std::fs::write(&file, "keep me").unwrap();
+    cli()
+        .arg("slurm")
+        .arg(minimal())
+        .args(["--shards", "2", "--max-array-size", "1001", "--out"])
+        .arg(&file)
+        .assert()
+        .code(2)
+        .stderr(predicate::str::contains("is not a folder"));
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+}

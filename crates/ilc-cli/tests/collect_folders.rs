@@ -593,3 +593,20 @@ fn crash_leftovers_are_ignored_while_incomplete_and_cleaned_when_complete() {
     assert!(before.is_subset(&after));
     assert_eq!(after, planned.iter().flatten().copied().collect());
 }
+
+#[test]
+fn collect_and_status_of_a_missing_path_or_a_file_are_bad_input() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("notes.txt");
+    std::fs::write(&file, "keep me").unwrap();
+    let missing = tmp.path().join("no-such-results");
+    for cmd in ["collect", "status"] {
+        let out = ilc(&[cmd.as_ref(), missing.as_os_str()]);
+        assert_eq!(out.code, 2, "{cmd} of a missing folder:\n{}", out.stderr);
+        assert!(out.stderr.contains("no such folder"), "{}", out.stderr);
+        let out = ilc(&[cmd.as_ref(), file.as_os_str()]);
+        assert_eq!(out.code, 2, "{cmd} of a file:\n{}", out.stderr);
+        assert!(out.stderr.contains("is not a folder"), "{}", out.stderr);
+    }
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+}

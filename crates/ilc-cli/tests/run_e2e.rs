@@ -1059,3 +1059,35 @@ fn bad_flags_and_studies_exit_2_with_a_message_and_write_nothing() {
         assert!(!out.exists(), "{args:?}: the output folder was created");
     }
 }
+
+#[test]
+fn commit_intervals_too_long_for_a_duration_are_usage_errors_not_panics() {
+    let tmp = tempfile::tempdir().unwrap();
+    for every in ["1e300", "1e20"] {
+        let out = tmp.path().join(format!("out-{every}"));
+        let r = run(&small(), &out, &["--commit-every", every]);
+        assert_eq!(r.code, 2, "--commit-every {every}:\n{}", r.stderr);
+        assert!(r.stderr.contains("--commit-every"), "{}", r.stderr);
+        assert!(
+            !out.exists(),
+            "--commit-every {every} created the results folder"
+        );
+    }
+}
+
+#[test]
+fn an_output_path_that_is_a_file_is_bad_input_and_the_file_is_untouched() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("notes.txt");
+    std::fs::write(&file, "keep me").unwrap();
+    for out in [file.clone(), file.join("results")] {
+        let r = run(&small(), &out, &[]);
+        assert_eq!(r.code, 2, "--out {}:\n{}", out.display(), r.stderr);
+        assert!(r.stderr.contains("is not a folder"), "{}", r.stderr);
+        let r = run(&small(), &out, &["--fresh"]);
+        assert_eq!(r.code, 2, "--fresh --out {}:\n{}", out.display(), r.stderr);
+    }
+    let summary = cli().arg("summary").arg(&file).output().unwrap();
+    assert_eq!(summary.status.code(), Some(2), "{summary:?}");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+}

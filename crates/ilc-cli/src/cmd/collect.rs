@@ -68,6 +68,30 @@ fn load_study(opts: &SbatchOptions, reader: Option<&ResultsReader>) -> anyhow::R
     }
 }
 
+/// The canonical path of the results folder given to `collect` or `status`; a path that does not
+/// exist or is not a folder is a usage error (exit 2), not an I/O failure.
+pub(crate) fn results_dir(arg: &Path) -> anyhow::Result<PathBuf> {
+    let dir = arg.canonicalize().map_err(|e| {
+        UsageError(format!(
+            "{}: {}; give the results folder of a Slurm run (the --out given to `ilc-sweep slurm`)",
+            arg.display(),
+            if e.kind() == std::io::ErrorKind::NotFound {
+                "no such folder".to_string()
+            } else {
+                e.to_string()
+            }
+        ))
+    })?;
+    if !dir.is_dir() {
+        return Err(UsageError(format!(
+            "{} is not a folder; give the results folder of a Slurm run (the --out given to `ilc-sweep slurm`)",
+            arg.display()
+        ))
+        .into());
+    }
+    Ok(dir)
+}
+
 /// Rebuild the plan of `dir` and compute its coverage.
 pub(crate) fn collect_state(dir: &Path) -> anyhow::Result<Collected> {
     let opts = SbatchOptions::load(dir)?.ok_or_else(|| {
@@ -120,10 +144,7 @@ pub(crate) fn collect_state(dir: &Path) -> anyhow::Result<Collected> {
 
 /// Checks coverage, prints resubmissions or marks the folder complete.
 pub fn run(args: Args) -> anyhow::Result<Exit> {
-    let dir = args
-        .dir
-        .canonicalize()
-        .with_context(|| format!("resolving {}", args.dir.display()))?;
+    let dir = results_dir(&args.dir)?;
     let c = collect_state(&dir)?;
     let (planned, done) = c.coverage.totals();
     let success = dir.join(SUCCESS_FILE);

@@ -50,9 +50,7 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         ))
         .into());
     }
-    if args.threads == Some(0) {
-        return Err(UsageError("--threads must be at least 1".into()).into());
-    }
+    crate::cmd::check_threads(args.threads)?;
     let study = Study::from_file(&args.study)?;
     let shard = args.shard.map(ShardSpec::resolve_from_env).transpose()?;
     let threads = args

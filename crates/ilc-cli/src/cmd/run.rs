@@ -78,16 +78,20 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing signal handlers")?;
     }
-    if args.threads == Some(0) {
-        return Err(UsageError("--threads must be at least 1".into()).into());
-    }
-    if !(args.commit_every.is_finite() && args.commit_every > 0.0) {
-        return Err(UsageError(format!(
-            "--commit-every must be a positive number of seconds, got {}",
-            args.commit_every
-        ))
-        .into());
-    }
+    crate::cmd::check_threads(args.threads)?;
+    // `Duration` holds at most about 1.8e19 s: a larger (or non-positive, or NaN) value is refused
+    // here instead of panicking where the commit interval is built.
+    let every = match Duration::try_from_secs_f64(args.commit_every) {
+        Ok(d) if args.commit_every > 0.0 => d,
+        _ => {
+            return Err(UsageError(format!(
+                "--commit-every must be a positive number of seconds (at most {:?}), got {:?}",
+                Duration::MAX.as_secs_f64(),
+                args.commit_every
+            ))
+            .into())
+        }
+    };
     if args.batch_jobs == 0 {
         return Err(UsageError("--batch-jobs must be at least 1".into()).into());
     }
@@ -99,6 +103,20 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     let study = Study::from_file(&args.study)?;
     let shard = args.shard.map(ShardSpec::resolve_from_env).transpose()?;
     let out = args.out.clone().unwrap_or_else(|| study.output.dir.clone());
+    // Everything that can refuse the study or the options comes before the results folder is
+    // opened, so a refused run creates or changes nothing there.
+    let planned = match shard {
+        None => study.job_count()?,
+        Some(s) => study.jobs_in(s).count() as u64,
+    };
+    let exec = Executor::new(
+        &study,
+        EngineOptions {
+            threads: args.threads.unwrap_or(0),
+            batch_jobs: args.batch_jobs,
+            ..EngineOptions::default()
+        },
+    )?;
 
     let names = norm_names(&study.run);
     let n_norms = names.len();
@@ -130,18 +148,6 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     let committed: Arc<std::collections::HashSet<u128>> =
         Arc::new(writer.committed_keys().iter().copied().collect());
 
-    let exec = Executor::new(
-        &study,
-        EngineOptions {
-            threads: args.threads.unwrap_or(0),
-            batch_jobs: args.batch_jobs,
-            ..EngineOptions::default()
-        },
-    )?;
-    let planned = match shard {
-        None => study.job_count()?,
-        Some(s) => study.jobs_in(s).count() as u64,
-    };
     // The folder may hold other shards' jobs too (shards run one after another into one
     // folder): count only this run's.
     let already = match shard {
@@ -164,7 +170,6 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     let show = Display::new(args.progress, todo);
     let start = Instant::now();
     let mut last_commit = Instant::now();
-    let every = Duration::from_secs_f64(args.commit_every);
     let mut trials: u64 = 0;
     let mut failed: u64 = 0;
     let (mut converged, mut diverged, mut ill_posed) = (0u64, 0u64, 0u64);

@@ -39,9 +39,29 @@ pub struct Args {
     max_array_size: Option<u32>,
 }
 
+/// Most job arrays (sbatch scripts) one `ilc-sweep slurm` writes.
+const MAX_ARRAYS: u32 = 1000;
+
 /// Canonical absolute form of a folder that may not exist yet (it is created).
 fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let not_a_folder = || {
+        UsageError(format!(
+            "{} is not a folder (it, or a folder above it, is a file); choose another path with --out",
+            dir.display()
+        ))
+    };
+    if dir.exists() && !dir.is_dir() {
+        return Err(not_a_folder().into());
+    }
+    if let Err(e) = std::fs::create_dir_all(dir) {
+        if matches!(
+            e.kind(),
+            std::io::ErrorKind::NotADirectory | std::io::ErrorKind::AlreadyExists
+        ) {
+            return Err(not_a_folder().into());
+        }
+        return Err(e).with_context(|| format!("creating {}", dir.display()));
+    }
     dir.canonicalize()
         .with_context(|| format!("resolving {}", dir.display()))
 }
@@ -54,11 +74,21 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     if args.cpus_per_task == 0 {
         return Err(UsageError("--cpus-per-task must be at least 1".into()).into());
     }
+    // each task runs `ilc-sweep run --threads $SLURM_CPUS_PER_TASK`, which takes at most this many
+    if args.cpus_per_task as usize > crate::cmd::MAX_THREADS {
+        return Err(UsageError(format!(
+            "--cpus-per-task {} is more than the {} worker threads a task's `ilc-sweep run` starts",
+            args.cpus_per_task,
+            crate::cmd::MAX_THREADS
+        ))
+        .into());
+    }
     if args.throttle == Some(0) {
         return Err(UsageError("--throttle must be at least 1".into()).into());
     }
     // Validate the study before writing anything.
     let study = Study::from_file(&args.study)?;
+    let jobs = study.job_count()?;
     let study_path = args
         .study
         .canonicalize()
@@ -82,9 +112,28 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
             }
         },
     };
+    // one sbatch script per array of at most MaxArraySize tasks: a mistyped shard count
+    // (`--shards 4294967295`) would render and write millions of scripts (gigabytes) first
+    let max = opts
+        .max_array_size
+        .map_or(ilc_slurm::DEFAULT_MAX_ARRAY_SIZE, |(m, _)| m);
+    if max > 0 && args.shards.div_ceil(max) > MAX_ARRAYS {
+        return Err(UsageError(format!(
+            "--shards {} needs {} job arrays of at most {max} tasks (MaxArraySize); ilc-sweep writes at most {MAX_ARRAYS}: use fewer shards",
+            args.shards,
+            args.shards.div_ceil(max)
+        ))
+        .into());
+    }
+    if u64::from(args.shards) > jobs {
+        return Err(UsageError(format!(
+            "--shards {} is more than the study's {jobs} jobs; use at most {jobs} (more shards would only add empty tasks)",
+            args.shards
+        ))
+        .into());
+    }
     let plan = render(&opts)?;
     let written = plan.write()?;
-    let jobs = study.job_count()?;
     println!(
         "study {}: {jobs} jobs in {} shards, {} array(s) (MaxArraySize {}), results -> {}",
         study.name,

@@ -3,10 +3,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use ilc_slurm::{query_queue, ShardState};
 
-use crate::cmd::collect::{collect_state, SUCCESS_FILE};
+use crate::cmd::collect::{collect_state, results_dir, SUCCESS_FILE};
 use crate::exit::Exit;
 
 /// Arguments of `status`.
@@ -19,10 +18,7 @@ pub struct Args {
 
 /// Prints the progress.
 pub fn run(args: Args) -> anyhow::Result<Exit> {
-    let dir = args
-        .dir
-        .canonicalize()
-        .with_context(|| format!("resolving {}", args.dir.display()))?;
+    let dir = results_dir(&args.dir)?;
     let c = collect_state(&dir)?;
     let (planned, done) = c.coverage.totals();
     let queue = query_queue();
