@@ -72,6 +72,7 @@ pub fn classify(err: &anyhow::Error) -> Exit {
                 StoreError::NotAResultsFolder { .. }
                 | StoreError::NoResults { .. }
                 | StoreError::StudyMismatch { .. }
+                | StoreError::SchemaVersion { .. }
                 | StoreError::SpecMismatch { .. }
                 | StoreError::WritersDisagree { .. }
                 | StoreError::FreshNeedsMainWriter { .. }

@@ -1091,3 +1091,23 @@ fn an_output_path_that_is_a_file_is_bad_input_and_the_file_is_untouched() {
     assert_eq!(summary.status.code(), Some(2), "{summary:?}");
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
 }
+
+#[test]
+fn a_folder_of_another_results_schema_version_is_bad_input_and_left_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("results");
+    run_ok(&small(), &out, &[]);
+    let manifest = out.join("_manifest").join("manifest.json");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    let edited = text.replacen("\"schema_version\": 1,", "\"schema_version\": 99,", 1);
+    assert_ne!(edited, text, "no schema_version in:\n{text}");
+    std::fs::write(&manifest, &edited).unwrap();
+    // A folder written by another version is the wrong folder for this build (README: exit 2),
+    // not an I/O failure of the output (74).
+    let r = run(&small(), &out, &[]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("schema version 99"), "{}", r.stderr);
+    let summary = cli().arg("summary").arg(&out).output().unwrap();
+    assert_eq!(summary.status.code(), Some(2), "{summary:?}");
+    assert_eq!(std::fs::read_to_string(&manifest).unwrap(), edited);
+}
