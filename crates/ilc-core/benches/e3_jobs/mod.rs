@@ -7,24 +7,21 @@ use ilc_core::*;
 
 /// E3 of the publication (SISO, n = 2, D = 1), sampled with N = `n` samples over [0, 2].
 pub fn e3(n: usize) -> DiscretePlant {
-    ContinuousPlant::from_rows(
-        &[vec![-2.0, 3.0], vec![0.0, 1.0]],
-        &[vec![1.0], vec![0.0]],
-        &[vec![2.0, 0.0]],
-        &[vec![1.0]],
-    )
-    .unwrap()
-    .zoh(2.0 / (n - 1) as f64)
-    .unwrap()
+    e3_driven(n, 0.0)
 }
 
 /// E3 with both states driven (B = [1, 1]^T): a minimal second-order plant of E3's shape. E3
 /// itself has an uncontrollable state, which the state-space kernel drops (it runs E3 as a
 /// first-order recursion), so this is the plant for figures "at n = 2".
 pub fn e3_minimal2(n: usize) -> DiscretePlant {
+    e3_driven(n, 1.0)
+}
+
+/// E3 with B = [1, b2]^T.
+fn e3_driven(n: usize, b2: f64) -> DiscretePlant {
     ContinuousPlant::from_rows(
         &[vec![-2.0, 3.0], vec![0.0, 1.0]],
-        &[vec![1.0], vec![1.0]],
+        &[vec![1.0], vec![b2]],
         &[vec![2.0, 0.0]],
         &[vec![1.0]],
     )
