@@ -4,11 +4,11 @@
 //! | code | meaning |
 //! |---|---|
 //! | 0  | success (for `check`: every study is valid) |
-//! | 2  | bad input: invalid study file, unreadable study, bad command line or `--shard` value |
+//! | 2  | bad input: invalid study file, unreadable study, bad command line or `--shard` value, a wrong or mismatched results folder (a file, another schema version) |
 //! | 3  | interrupted (Ctrl-C / SIGTERM): the run stopped after committing the jobs already finished; rerunning resumes |
 //! | 4  | the run finished, but some jobs could not be run (their rows say why); diverging or ill-posed jobs are results, not failures, and exit 0 |
 //! | 5  | `collect`: the results are incomplete (missing, duplicated or foreign jobs); the `sbatch --array=...` lines to rerun are printed |
-//! | 74 | I/O error on the output (disk full, permission, output folder locked by another run) |
+//! | 74 | I/O error on the output (disk full, permission, output folder locked by another run), or a damaged results folder (unparsable or self-contradictory manifest, truncated or missing part file) |
 //! | 70 | internal error (a bug: please report it) |
 
 use std::process::ExitCode;
