@@ -12,7 +12,7 @@ use crate::law::{GainAxis, GainName, LawKind, LawSpec, CONSTRAINT_VARS};
 use crate::path::FieldPath;
 use crate::plant::{
     samples_for, second_order, transfer_function, FamilyAxis, Length, Matrix, MatrixName,
-    PlantKind, PlantModel, PlantSpec, StateSpace,
+    PlantKind, PlantModel, PlantPoint, PlantSpec, StateSpace,
 };
 use crate::raw::*;
 use crate::reference::{deg, Reference, Signal, SineTerm};
@@ -381,73 +381,88 @@ fn resolve_plants(
             out.push(r);
         }
     }
-    // a family point, scale or realisation can overflow a matrix entry (w0 = 1e200 squares to
-    // inf): such a model cannot be discretised or simulated
-    'plants: for (i, (p, _)) in out.iter().enumerate() {
-        for f in 0..p.family_len().unwrap_or(0).min(CHECK_CAP) {
-            let point = p.point(i, f);
-            let ss = point.model.state_space();
-            let names = if matches!(point.model, PlantModel::Discrete { .. }) {
-                ["Ad", "Bd", "C", "D"]
-            } else {
-                ["A", "B", "C", "D"]
-            };
-            for (name, m) in names.iter().zip([&ss.a, &ss.b, &ss.c, &ss.d]) {
-                let bad = (0..m.rows)
-                    .flat_map(|r| (0..m.cols).map(move |c| (r, c)))
-                    .find(|&(r, c)| !m.get(r, c).is_finite());
-                if let Some((r, c)) = bad {
-                    let which = if point.params.is_empty() {
-                        "the realised model".to_string()
-                    } else {
-                        let ps: Vec<String> = point
-                            .params
-                            .iter()
-                            .map(|(k, x)| format!("{k} = {x:?}"))
-                            .collect();
-                        format!("the model at {}", ps.join(", "))
-                    };
-                    v.err(
-                        &at.index(i),
-                        format!(
-                            "{which} has {name}[{r}][{c}] = {}: the parameters overflow; use smaller values",
-                            m.get(r, c)
-                        ),
-                    );
-                    continue 'plants;
-                }
-            }
-        }
-    }
-    // the same model and sampling twice would give duplicate job keys
+    // Each family point is realised once (up to CHECK_CAP per plant) for two checks: a matrix
+    // entry its parameters overflow (w0 = 1e200 squares to inf) cannot be discretised or
+    // simulated, and, when the whole grid of cases fits CHECK_CAP, the same model and sampling
+    // twice would give duplicate job keys.
     let total: u64 = out
         .iter()
         .map(|(p, _)| p.case_len().unwrap_or(u64::MAX))
         .fold(0, u64::saturating_add);
-    if total <= CHECK_CAP {
-        let mut seen: HashMap<([u8; 32], u64, usize), (usize, u64)> = HashMap::new();
-        'outer: for (i, (p, _)) in out.iter().enumerate() {
-            let nf = p.family_len().unwrap_or(0);
-            let ns = p.sampling_len().unwrap_or(0);
-            for f in 0..nf {
-                let d = plant_digest(&p.point(i, f));
-                for s in 0..ns {
-                    let smp = p.sampling(s);
-                    if let Some((j, _)) = seen.insert((d, smp.dt.to_bits(), smp.n_samples), (i, f))
-                    {
-                        let msg = if i == j {
-                            "two points of this plant's grid give the same model and sampling; remove the repeated values".to_owned()
-                        } else {
-                            format!("has the same model and sampling as plants[{j}]; remove one (job keys would repeat)")
-                        };
-                        v.err(&at.index(i), msg);
-                        break 'outer;
-                    }
+    // (model digest, dt bits, N) -> (plant, family point) of the first case seen.
+    type Cases = HashMap<([u8; 32], u64, usize), (usize, u64)>;
+    let mut seen: Option<Cases> = (total <= CHECK_CAP).then(HashMap::new);
+    let mut duplicate = None;
+    for (i, (p, _)) in out.iter().enumerate() {
+        let ns = p.sampling_len().unwrap_or(0);
+        let mut overflow_reported = false;
+        for f in 0..p.family_len().unwrap_or(0).min(CHECK_CAP) {
+            if overflow_reported && seen.is_none() {
+                break;
+            }
+            let point = p.point(i, f);
+            if !overflow_reported {
+                if let Some(msg) = overflowing_entry(&point) {
+                    v.err(&at.index(i), msg);
+                    overflow_reported = true;
+                }
+            }
+            let Some(keys) = seen.as_mut() else {
+                continue;
+            };
+            let d = plant_digest(&point);
+            for s in 0..ns {
+                let smp = p.sampling(s);
+                if let Some((j, _)) = keys.insert((d, smp.dt.to_bits(), smp.n_samples), (i, f)) {
+                    let msg = if i == j {
+                        "two points of this plant's grid give the same model and sampling; remove the repeated values".to_owned()
+                    } else {
+                        format!("has the same model and sampling as plants[{j}]; remove one (job keys would repeat)")
+                    };
+                    // Reported after the overflow checks, which go on; one duplicate is enough.
+                    duplicate = Some((at.index(i), msg));
+                    seen = None;
+                    break;
                 }
             }
         }
     }
+    if let Some((path, msg)) = duplicate {
+        v.err(&path, msg);
+    }
     out
+}
+
+/// The first non-finite matrix entry of a realised family point, as a diagnostic.
+fn overflowing_entry(point: &PlantPoint) -> Option<String> {
+    let ss = point.model.state_space();
+    let names = if matches!(point.model, PlantModel::Discrete { .. }) {
+        ["Ad", "Bd", "C", "D"]
+    } else {
+        ["A", "B", "C", "D"]
+    };
+    names
+        .iter()
+        .zip([&ss.a, &ss.b, &ss.c, &ss.d])
+        .find_map(|(name, m)| {
+            let (r, c) = (0..m.rows)
+                .flat_map(|r| (0..m.cols).map(move |c| (r, c)))
+                .find(|&(r, c)| !m.get(r, c).is_finite())?;
+            let which = if point.params.is_empty() {
+                "the realised model".to_string()
+            } else {
+                let ps: Vec<String> = point
+                    .params
+                    .iter()
+                    .map(|(k, x)| format!("{k} = {x:?}"))
+                    .collect();
+                format!("the model at {}", ps.join(", "))
+            };
+            Some(format!(
+                "{which} has {name}[{r}][{c}] = {}: the parameters overflow; use smaller values",
+                m.get(r, c)
+            ))
+        })
 }
 
 /// Every model key of a plant entry with whether it is present, in canonical order, minus the keys

@@ -44,11 +44,9 @@ const MAX_ARRAYS: u32 = 1000;
 
 /// Canonical absolute form of a folder that may not exist yet (it is created).
 fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
-    let not_a_folder = || {
-        UsageError(format!(
-            "{} is not a folder (it, or a folder above it, is a file); choose another path with --out",
-            dir.display()
-        ))
+    // The store's error for a results path that is (or lies under) a file: exit 2, one message.
+    let not_a_folder = || ilc_store::StoreError::NotAFolder {
+        path: dir.to_path_buf(),
     };
     if dir.exists() && !dir.is_dir() {
         return Err(not_a_folder().into());
