@@ -291,6 +291,13 @@ fn flat(m: MatRef<'_, f64>) -> Vec<f64> {
         .collect()
 }
 
+/// Rows `rows` and columns `cols` of `m`, flattened row-major (as [`flat`] for all of them).
+fn flat_sub(m: MatRef<'_, f64>, rows: &[usize], cols: &[usize]) -> Vec<f64> {
+    rows.iter()
+        .flat_map(|&i| cols.iter().map(move |&j| m[(i, j)]))
+        .collect()
+}
+
 /// Column `c` of `x` as a contiguous slice (every matrix the runner passes has unit row stride).
 fn column<'a>(x: MatRef<'a, f64>, c: usize) -> &'a [f64] {
     x.col(c)
@@ -636,26 +643,16 @@ impl StateSpaceLanes {
     pub fn new(op: &Operator) -> Self {
         let p = op.plant();
         let keep = p.structural_states();
-        let (a, b, c) = (p.a(), p.b(), p.c());
-        let a_kept = keep
-            .iter()
-            .flat_map(|&i| keep.iter().map(move |&j| a[(i, j)]))
-            .collect();
-        let b_kept = keep
-            .iter()
-            .flat_map(|&i| (0..b.ncols()).map(move |k| b[(i, k)]))
-            .collect();
-        let c_kept = (0..c.nrows())
-            .flat_map(|l| keep.iter().map(move |&j| c[(l, j)]))
-            .collect();
+        let inputs: Vec<usize> = (0..p.n_inputs()).collect();
+        let outputs: Vec<usize> = (0..p.n_outputs()).collect();
         Self {
             k: Coefficients {
                 n: keep.len(),
                 m: p.n_outputs(),
                 r: p.n_inputs(),
-                a: a_kept,
-                b: b_kept,
-                c: c_kept,
+                a: flat_sub(p.a(), &keep, &keep),
+                b: flat_sub(p.b(), &keep, &inputs),
+                c: flat_sub(p.c(), &outputs, &keep),
                 d: flat(p.d()),
                 k2: flat(op.k2()),
                 m0_inv: flat(op.feedthrough_inv()),
