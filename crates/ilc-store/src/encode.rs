@@ -5,8 +5,8 @@ use std::sync::Arc;
 
 use arrow_array::types::Int32Type;
 use arrow_array::{
-    ArrayRef, BooleanArray, DictionaryArray, Float64Array, Int64Array, RecordBatch, StringArray,
-    UInt64Array,
+    ArrayRef, BooleanArray, DictionaryArray, Float64Array, Int32Array, Int64Array, RecordBatch,
+    StringArray, UInt64Array,
 };
 use arrow_buffer::{Buffer, OffsetBuffer, ScalarBuffer};
 use arrow_schema::SchemaRef;
@@ -145,14 +145,54 @@ fn repeated_keys(
     }
 }
 
-/// Encode curves (each job's trials in order) against the study's `curves` schema.
+/// A `job_key` column repeating each key `count` times, as a dictionary: each run of one key is
+/// one dictionary value (its hex text, formatted once), and each row an Int32 index into them.
+/// For the batch schemas of [`crate::schema::TableSchemas::batch`]; the Parquet writer turns it
+/// into the same Utf8 column as [`repeated_keys`] gives, hashing each value once.
+fn repeated_keys_dictionary(
+    table: Table,
+    keys: impl Iterator<Item = (JobKey, usize)>,
+    total: usize,
+) -> Result<ArrayRef> {
+    let mut values: Vec<u8> = Vec::new();
+    let mut offsets: Vec<i32> = vec![0];
+    let mut indices: Vec<i32> = Vec::with_capacity(total);
+    let mut last: Option<JobKey> = None;
+    for (key, count) in keys {
+        if last != Some(key) {
+            if values.len() + KEY_LEN > i32::MAX as usize {
+                return Err(StoreError::InvalidRow {
+                    job_key: job_key_hex(key),
+                    reason: format!("a {table} batch of {total} rows overflows the job_key column"),
+                });
+            }
+            values.extend_from_slice(job_key_hex(key).as_bytes());
+            offsets.push(values.len() as i32);
+            last = Some(key);
+        }
+        // offsets.len() - 2 < values.len() / KEY_LEN <= i32::MAX.
+        let index = (offsets.len() - 2) as i32;
+        indices.extend(std::iter::repeat_n(index, count));
+    }
+    let arrow = |source| StoreError::Arrow {
+        context: format!("building the job_key column of a {table} batch"),
+        source,
+    };
+    let offsets = OffsetBuffer::new(ScalarBuffer::from(offsets));
+    let values = StringArray::try_new(offsets, Buffer::from_vec(values), None).map_err(arrow)?;
+    let column = DictionaryArray::<Int32Type>::try_new(Int32Array::from(indices), Arc::new(values))
+        .map_err(arrow)?;
+    Ok(Arc::new(column))
+}
+
+/// Encode curves (each job's trials in order) against the study's `curves` batch schema.
 pub(crate) fn encode_curves(
     schema: &SchemaRef,
     n_norms: usize,
     rows: &[CurveRows],
 ) -> Result<RecordBatch> {
     let total: usize = rows.iter().map(|c| c.trials as usize).sum();
-    let keys = repeated_keys(
+    let keys = repeated_keys_dictionary(
         Table::Curves,
         rows.iter().map(|c| (c.job_key, c.trials as usize)),
         total,
@@ -172,14 +212,14 @@ pub(crate) fn encode_curves(
     batch(Table::Curves, schema, cols)
 }
 
-/// Encode recorded signals (sample-major channels) against the study's `signals` schema.
+/// Encode recorded signals (sample-major channels) against the study's `signals` batch schema.
 pub(crate) fn encode_signals(
     schema: &SchemaRef,
     layout: SignalLayout,
     rows: &[SignalRows],
 ) -> Result<RecordBatch> {
     let total: usize = rows.iter().map(|s| s.t.len()).sum();
-    let keys = repeated_keys(
+    let keys = repeated_keys_dictionary(
         Table::Signals,
         rows.iter().map(|s| (s.job_key, s.t.len())),
         total,
@@ -212,4 +252,77 @@ pub(crate) fn encode_signals(
         cols.extend((0..channels).map(|c| channel(get, channels, c)));
     }
     batch(Table::Signals, schema, cols)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::schema::{NormSet, SignalLayout, TableSchemas};
+    use arrow_array::cast::AsArray;
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    use parquet::arrow::ArrowWriter;
+    use parquet::file::properties::WriterProperties;
+
+    /// Parquet bytes of `batch` written under the file schema `schema` (zstd, dictionaries on).
+    fn parquet_bytes(schema: &SchemaRef, batch: &RecordBatch) -> Vec<u8> {
+        let props = WriterProperties::builder()
+            .set_compression(parquet::basic::Compression::ZSTD(Default::default()))
+            .set_dictionary_enabled(true)
+            .build();
+        let mut out = Vec::new();
+        let mut w = ArrowWriter::try_new(&mut out, schema.clone(), Some(props)).unwrap();
+        w.write(batch).unwrap();
+        w.close().unwrap();
+        out
+    }
+
+    #[test]
+    fn dictionary_keys_write_the_bytes_of_plain_keys() {
+        let schemas = TableSchemas::new(NormSet::new(["l1", "linf"]).unwrap(), SignalLayout::SISO);
+        // Jobs of 0 to 6 trials, one key repeated in two separate runs (a dictionary value twice).
+        let mut rows: Vec<CurveRows> = (0..40u32)
+            .map(|j| CurveRows {
+                job_key: u128::from(j % 37) * 0x9e37_79b9_7f4a_7c15_f39c_c060_5ced_c834,
+                trials: j % 7,
+                errors: (0..2 * (j % 7)).map(|v| f64::from(v * j) / 3.0).collect(),
+            })
+            .collect();
+        rows.sort_by_key(|c| c.job_key);
+        let dict = encode_curves(schemas.batch(Table::Curves), 2, &rows).unwrap();
+        assert!(matches!(
+            dict.column(0).data_type(),
+            arrow_schema::DataType::Dictionary(_, _)
+        ));
+        let total: usize = rows.iter().map(|c| c.trials as usize).sum();
+        let plain_keys = repeated_keys(
+            Table::Curves,
+            rows.iter().map(|c| (c.job_key, c.trials as usize)),
+            total,
+        )
+        .unwrap();
+        let mut columns = dict.columns().to_vec();
+        columns[0] = plain_keys;
+        let plain = RecordBatch::try_new(schemas.curves.clone(), columns).unwrap();
+        let bytes = parquet_bytes(&schemas.curves, &dict);
+        assert_eq!(bytes, parquet_bytes(&schemas.curves, &plain));
+        // Read back: a Utf8 job_key with every row's key.
+        let mut file = tempfile::tempfile().unwrap();
+        std::io::Write::write_all(&mut file, &bytes).unwrap();
+        let back = ParquetRecordBatchReaderBuilder::try_new(file)
+            .unwrap()
+            .build()
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+        let keys = back.column(0).as_string::<i32>();
+        let expected: Vec<String> = rows
+            .iter()
+            .flat_map(|c| std::iter::repeat_n(job_key_hex(c.job_key), c.trials as usize))
+            .collect();
+        assert_eq!(
+            keys.iter().map(|k| k.unwrap()).collect::<Vec<_>>(),
+            expected
+        );
+    }
 }

@@ -100,7 +100,7 @@ impl TableRow for CurveRows {
         self.trials as usize
     }
     fn encode(schemas: &TableSchemas, rows: &[Self]) -> Result<RecordBatch> {
-        encode_curves(&schemas.curves, schemas.norms.len(), rows)
+        encode_curves(schemas.batch(Table::Curves), schemas.norms.len(), rows)
     }
     fn decoder(schemas: &TableSchemas) -> CurveAssembler {
         CurveAssembler::new(schemas.norms.len())
@@ -117,7 +117,7 @@ impl TableRow for SignalRows {
         self.t.len()
     }
     fn encode(schemas: &TableSchemas, rows: &[Self]) -> Result<RecordBatch> {
-        encode_signals(&schemas.signals, schemas.layout, rows)
+        encode_signals(schemas.batch(Table::Signals), schemas.layout, rows)
     }
     fn decoder(schemas: &TableSchemas) -> SignalAssembler {
         SignalAssembler::new(schemas.layout)

@@ -314,6 +314,31 @@ pub struct TableSchemas {
     pub curves: SchemaRef,
     /// The `signals` schema.
     pub signals: SchemaRef,
+    /// The schema of the batches the `curves` encoder builds: [`TableSchemas::curves`] with
+    /// `job_key` as a dictionary (see [`batch_schema`]).
+    curves_batch: SchemaRef,
+    /// The same for `signals`.
+    signals_batch: SchemaRef,
+}
+
+/// `schema` with its `job_key` column (the first) as an Int32-keyed dictionary of strings: the
+/// type of the batches the `curves` and `signals` encoders build, whose rows repeat each job's
+/// key (one row per trial or sample). The Parquet writer resolves the dictionary against the
+/// file's own schema (`job_key` Utf8), so the files, and what readers get back, are those of
+/// plain strings, byte for byte (tested in `encode.rs`); the writer just hashes each distinct key
+/// once instead of once per row, and the batch holds 4 bytes per row instead of 36.
+fn batch_schema(schema: &Schema) -> Schema {
+    let fields = schema.fields().iter().map(|f| {
+        if f.name() == "job_key" {
+            Arc::new(f.as_ref().clone().with_data_type(DataType::Dictionary(
+                Box::new(DataType::Int32),
+                Box::new(DataType::Utf8),
+            )))
+        } else {
+            f.clone()
+        }
+    });
+    Schema::new_with_metadata(fields.collect::<Vec<_>>(), schema.metadata().clone())
 }
 
 impl TableSchemas {
@@ -326,8 +351,20 @@ impl TableSchemas {
             norms,
             layout,
             jobs,
+            curves_batch: Arc::new(batch_schema(&curves)),
+            signals_batch: Arc::new(batch_schema(&signals)),
             curves,
             signals,
+        }
+    }
+
+    /// The schema of the batches the encoder builds for `table`: the table's schema, but for
+    /// `curves` and `signals` with a dictionary `job_key` ([`batch_schema`]).
+    pub(crate) fn batch(&self, table: Table) -> &SchemaRef {
+        match table {
+            Table::Jobs => &self.jobs,
+            Table::Curves => &self.curves_batch,
+            Table::Signals => &self.signals_batch,
         }
     }
 
