@@ -5,7 +5,7 @@ use ilc_engine::JobResult;
 use ilc_store::{
     lambda_norm_name, lp_norm_name, CurveRows, JobRecord, JobRow, SignalLayout, SignalRows,
 };
-use ilc_study::{PNorm, Record, RunSettings, Study};
+use ilc_study::{Job, PNorm, Record, RunSettings, Study};
 
 /// The store's norm names of a study's recorded norms, in the engine's column order (the p
 /// norms, then the lambda norms).
@@ -40,8 +40,8 @@ fn finite(v: f64) -> Option<f64> {
 }
 
 /// The plant column: its name and, for a family point, the parameter values.
-fn plant_label(r: &JobResult) -> String {
-    let p = &r.job.plant;
+fn plant_label(job: &Job) -> String {
+    let p = &job.plant;
     if p.params.is_empty() {
         p.name.to_string()
     } else {
@@ -50,10 +50,14 @@ fn plant_label(r: &JobResult) -> String {
     }
 }
 
-/// Everything one finished job writes.
-pub fn job_record(study: &Study, layout: SignalLayout, n_norms: usize, r: &JobResult) -> JobRecord {
-    let o = &r.outcome;
-    let j = &r.job;
+/// Everything one finished job writes (its error curves are moved, not copied).
+pub fn job_record(study: &Study, layout: SignalLayout, n_norms: usize, r: JobResult) -> JobRecord {
+    let JobResult {
+        job: j,
+        outcome: mut o,
+        error,
+        wall_us,
+    } = r;
     let ran = o.trials_run > 0;
     let b = &o.bounds;
     let opt = |v: f64| if ran { finite(v) } else { None };
@@ -67,7 +71,7 @@ pub fn job_record(study: &Study, layout: SignalLayout, n_norms: usize, r: &JobRe
     let job = JobRow {
         job_key: j.key.0,
         study: study.name.clone(),
-        plant: plant_label(r),
+        plant: plant_label(&j),
         reference: j.reference.name.clone(),
         law: j.law.name().to_string(),
         lp1: j.gains.lp1,
@@ -100,20 +104,17 @@ pub fn job_record(study: &Study, layout: SignalLayout, n_norms: usize, r: &JobRe
         violations: ran.then_some(o.violations as u32),
         violations_paper: ran.then_some(o.violations_paper as u32),
         kernel: Some(o.kernel.to_string()),
-        wall_us: r.wall_us,
-        error: r.error.clone(),
+        wall_us,
+        error,
     };
     let curve = (study.output.record != Record::Summary).then(|| {
-        // Trial-major errors written straight into one preallocated buffer (norm k of trial t at
-        // t * n_norms + k); a norm with fewer values than the first reads NaN, as before.
+        // The runner's curves, one vector per norm, become the record's as they are. Were they
+        // ragged (the runner records every norm every trial), a missing value reads NaN.
         let trials = o.curves.first().map_or(0, Vec::len);
-        let mut errors = vec![f64::NAN; trials * n_norms];
-        if trials > 0 {
-            for (k, curve) in o.curves.iter().take(n_norms).enumerate() {
-                for (slot, &v) in errors[k..].iter_mut().step_by(n_norms).zip(curve) {
-                    *slot = v;
-                }
-            }
+        let mut errors = std::mem::take(&mut o.curves);
+        errors.resize_with(n_norms, Vec::new);
+        for norm in &mut errors {
+            norm.resize(trials, f64::NAN);
         }
         CurveRows {
             job_key: j.key.0,

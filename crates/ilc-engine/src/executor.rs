@@ -3,7 +3,8 @@
 //! level of parallelism: sequential `Par::Seq` GEMMs inside a batch), and hands the results
 //! to the caller's event handler in plan order through a bounded channel.
 
-use std::collections::HashMap;
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, HashMap};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::sync_channel;
 use std::sync::Arc;
@@ -245,7 +246,7 @@ impl<'s> Executor<'s> {
         let mut stats = RunStats::default();
         let mut skipped = 0u64;
         let result = std::thread::scope(|scope| {
-            let (tx, rx) = sync_channel::<(Vec<JobResult>, usize)>(2);
+            let (tx, rx) = sync_channel::<(Vec<Vec<JobResult>>, usize)>(2);
             // The planner pulls chunks from the plan on its own thread, one chunk ahead of the
             // runner, so planning the next chunk overlaps running this one.
             let (chunk_tx, chunk_rx) = sync_channel::<Vec<Job>>(1);
@@ -293,7 +294,8 @@ impl<'s> Executor<'s> {
                 stop.load(Ordering::SeqCst)
             });
             let mut outcome = Ok(());
-            for (results, batches) in rx.iter() {
+            for (lists, batches) in rx.iter() {
+                let results = PlanOrder::new(lists);
                 let n = results.len();
                 for r in results {
                     if let Err(e) = on_event(Event::JobDone(Box::new(r))) {
@@ -321,54 +323,72 @@ impl<'s> Executor<'s> {
         result.map(|()| stats)
     }
 
-    /// Runs one chunk; returns its results in plan order and the number of batches.
-    fn run_chunk(&self, chunk: Vec<Job>) -> (Vec<JobResult>, usize) {
-        // Group by operator, keeping first-appearance order so batches are deterministic.
-        let mut groups: Vec<Vec<Prepared>> = Vec::new();
-        let mut index: HashMap<OperatorKey, usize> = HashMap::new();
-        let mut rejected = Vec::new();
+    /// Runs one chunk; returns its results, as lists each in plan order (see [`PlanOrder`]), and
+    /// the number of batches.
+    ///
+    /// The jobs of a chunk that share an operator are cut, in plan order, into batches of
+    /// `batch_jobs`; groups in first-appearance order, so the batches are deterministic. Every
+    /// vector is allocated at its final size and each job is moved into its batch once: a chunk's
+    /// jobs and results are megabytes, and fresh memory (page faults) was a good part of a
+    /// short run's time.
+    fn run_chunk(&self, chunk: Vec<Job>) -> (Vec<Vec<JobResult>>, usize) {
         // Converting the gains is per job and independent: on the workers.
         let prepared: Vec<Prepared> = self
             .pool
             .install(|| chunk.into_par_iter().map(|job| self.prepare(job)).collect());
-        for p in prepared {
-            match &p.key {
-                Some(k) => {
-                    let g = match index.get(k) {
-                        Some(&g) => g,
-                        None => {
-                            index.insert(k.clone(), groups.len());
-                            groups.push(Vec::new());
-                            groups.len() - 1
-                        }
-                    };
-                    groups[g].push(p);
-                }
-                None => rejected.push(p),
+        let mut index: HashMap<&OperatorKey, usize> = HashMap::new();
+        let mut sizes: Vec<usize> = Vec::new();
+        let group_of: Vec<Option<usize>> = prepared
+            .iter()
+            .map(|p| {
+                let k = p.key.as_ref()?;
+                let g = *index.entry(k).or_insert_with(|| {
+                    sizes.push(0);
+                    sizes.len() - 1
+                });
+                sizes[g] += 1;
+                Some(g)
+            })
+            .collect();
+        drop(index);
+        let batch = self.options.batch_jobs;
+        // Group g's batches are first[g].., all full but its last.
+        let mut first = Vec::with_capacity(sizes.len());
+        let mut batches: Vec<Vec<Prepared>> = Vec::new();
+        for &size in &sizes {
+            first.push(batches.len());
+            for b in 0..size.div_ceil(batch) {
+                batches.push(Vec::with_capacity(batch.min(size - b * batch)));
             }
         }
-        let batch = self.options.batch_jobs;
-        let mut batches: Vec<Vec<Prepared>> = Vec::new();
-        for g in groups {
-            let mut it = g.into_iter().peekable();
-            while it.peek().is_some() {
-                batches.push(it.by_ref().take(batch).collect());
+        let mut placed = vec![0usize; sizes.len()];
+        let mut rejected = Vec::new();
+        for (p, g) in prepared.into_iter().zip(group_of) {
+            match g {
+                Some(g) => {
+                    batches[first[g] + placed[g] / batch].push(p);
+                    placed[g] += 1;
+                }
+                None => {
+                    let msg = p.law.err().map(|e| e.to_string()).unwrap_or_default();
+                    rejected.push(failed(
+                        p.job,
+                        Termination::InvalidInput(core_error(&msg)),
+                        msg,
+                    ));
+                }
             }
         }
         let n_batches = batches.len();
         let study = self.study;
-        let mut results: Vec<JobResult> = self.pool.install(|| {
+        let mut lists: Vec<Vec<JobResult>> = self.pool.install(|| {
             batches
                 .into_par_iter()
-                .flat_map_iter(|b| self.run_batch(study, b))
+                .map(|b| self.run_batch(study, b))
                 .collect()
         });
-        results.extend(rejected.into_iter().map(|p| {
-            let msg = p.law.err().map(|e| e.to_string()).unwrap_or_default();
-            failed(p.job, Termination::InvalidInput(core_error(&msg)), msg)
-        }));
-        results.sort_by_key(|r| r.job.index);
-        (results, n_batches)
+        lists.push(rejected);
+        (lists, n_batches)
     }
 
     fn prepare(&self, job: Job) -> Prepared {
@@ -513,6 +533,52 @@ impl<'s> Executor<'s> {
             }
         }
         out
+    }
+}
+
+/// The results of a chunk in plan order: a merge, by plan index, of lists that are each in plan
+/// order (a chunk's batches and its rejected jobs), through a heap of the lists' next indices.
+struct PlanOrder {
+    lists: Vec<std::vec::IntoIter<JobResult>>,
+    /// (plan index of a list's next result, the list), smallest first.
+    heads: BinaryHeap<Reverse<(u64, usize)>>,
+    /// The next result of each list in `heads`.
+    next: Vec<Option<JobResult>>,
+    len: usize,
+}
+
+impl PlanOrder {
+    fn new(lists: Vec<Vec<JobResult>>) -> Self {
+        let len = lists.iter().map(Vec::len).sum();
+        let mut lists: Vec<_> = lists.into_iter().map(Vec::into_iter).collect();
+        let next: Vec<Option<JobResult>> = lists.iter_mut().map(Iterator::next).collect();
+        let heads = (next.iter().enumerate())
+            .filter_map(|(i, r)| r.as_ref().map(|r| Reverse((r.job.index, i))))
+            .collect();
+        Self {
+            lists,
+            heads,
+            next,
+            len,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.len
+    }
+}
+
+impl Iterator for PlanOrder {
+    type Item = JobResult;
+
+    fn next(&mut self) -> Option<JobResult> {
+        let Reverse((_, i)) = self.heads.pop()?;
+        let r = std::mem::replace(&mut self.next[i], self.lists[i].next());
+        if let Some(n) = &self.next[i] {
+            self.heads.push(Reverse((n.job.index, i)));
+        }
+        self.len -= 1;
+        r
     }
 }
 

@@ -87,6 +87,13 @@ fn run(study: &Study, options: EngineOptions, shard: Option<Shard>) -> Vec<(u64,
         },
     )
     .expect("run");
+    // In plan order: the jobs of a chunk run in batches grouped by operator (two plants, two
+    // laws and two current-trial gains here interleave in every chunk) and come back merged.
+    assert!(
+        rows.windows(2).all(|w| w[0].0 < w[1].0),
+        "results not in plan order: {:?}",
+        rows.iter().map(|r| r.0).collect::<Vec<_>>()
+    );
     rows
 }
 

@@ -15,11 +15,13 @@ use ilc_store::{
 fn record(i: u64, trials: u32) -> JobRecord {
     // Keys spread over the whole u128 range like the planner's hashes.
     let key = u128::from(i).wrapping_mul(0x9e37_79b9_7f4a_7c15_f39c_c060_5ced_c835) ^ 0x5555;
-    let mut errors = Vec::with_capacity(trials as usize * 3);
-    for t in 0..trials {
-        let e = (i as f64 + 1.0).sqrt() * 0.93f64.powi(t as i32);
-        errors.extend([e * 1.7, e, e * 0.4]);
-    }
+    let errors = [1.7, 1.0, 0.4]
+        .map(|scale| {
+            (0..trials)
+                .map(|t| scale * (i as f64 + 1.0).sqrt() * 0.93f64.powi(t as i32))
+                .collect()
+        })
+        .to_vec();
     let job = JobRow {
         job_key: key,
         study: "bench-e3".into(),

@@ -205,8 +205,13 @@ impl CurveAssembler {
                     cur.trials
                 ));
             }
+            if cur.errors.is_empty() {
+                cur.errors = vec![Vec::new(); self.n_norms];
+            }
             cur.trials += 1;
-            cur.errors.extend(errs.iter().map(|a| a.value(i)));
+            for (norm, a) in cur.errors.iter_mut().zip(&errs) {
+                norm.push(a.value(i));
+            }
         }
         Ok(())
     }

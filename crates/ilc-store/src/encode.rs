@@ -205,7 +205,7 @@ pub(crate) fn encode_curves(
     for j in 0..n_norms {
         let mut values: Vec<f64> = Vec::with_capacity(total);
         for c in rows {
-            values.extend(c.errors.chunks_exact(n_norms).map(|trial| trial[j]));
+            values.extend_from_slice(&c.errors[j]);
         }
         cols.push(Arc::new(Float64Array::from(values)));
     }
@@ -284,7 +284,13 @@ mod tests {
             .map(|j| CurveRows {
                 job_key: u128::from(j % 37) * 0x9e37_79b9_7f4a_7c15_f39c_c060_5ced_c834,
                 trials: j % 7,
-                errors: (0..2 * (j % 7)).map(|v| f64::from(v * j) / 3.0).collect(),
+                errors: (0..2)
+                    .map(|k| {
+                        (0..j % 7)
+                            .map(|t| f64::from((2 * t + k) * j) / 3.0)
+                            .collect()
+                    })
+                    .collect(),
             })
             .collect();
         rows.sort_by_key(|c| c.job_key);

@@ -90,16 +90,19 @@ pub struct JobRow {
     pub error: Option<String>,
 }
 
-/// A job's error curve: `trials` rows of the `curves` table. `errors` is trial-major: trial `k` (1-based,
-/// 1 = the initial input's trial), norm `j` is `errors[(k - 1) * n_norms + j]`.
+/// A job's error curve: `trials` rows of the `curves` table. `errors` holds one vector per
+/// recorded norm (in [`crate::NormSet`] order), each with one value per trial: norm `j` of
+/// trial `k` (1-based, 1 = the initial input's trial) is `errors[j][k - 1]`. That is the
+/// runner's layout, so a finished job's curves move into its record without a copy, and each
+/// column of the table is one contiguous run per job.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct CurveRows {
     /// The job's key.
     pub job_key: JobKey,
     /// Number of trials recorded.
     pub trials: u32,
-    /// Errors, trial-major, one value per recorded norm per trial.
-    pub errors: Vec<f64>,
+    /// Errors, one vector of `trials` values per recorded norm.
+    pub errors: Vec<Vec<f64>>,
 }
 
 impl CurveRows {
@@ -112,19 +115,31 @@ impl CurveRows {
         }
     }
 
-    /// Append one trial's errors (one value per recorded norm, in norm order).
+    /// Append one trial's errors (one value per recorded norm, in norm order). The first trial
+    /// fixes the number of norms; a later trial with more values adds norms that read NaN for
+    /// the earlier trials, one with fewer leaves norms short (both then fail
+    /// [`JobRecord::validate`]).
     pub fn push_trial(&mut self, errors: &[f64]) {
-        self.errors.extend_from_slice(errors);
+        while self.errors.len() < errors.len() {
+            self.errors.push(vec![f64::NAN; self.trials as usize]);
+        }
+        for (norm, &v) in self.errors.iter_mut().zip(errors) {
+            norm.push(v);
+        }
         self.trials += 1;
     }
 
-    /// The errors of trial `trial` (1-based), if recorded; `n_norms` is the study's norm count.
-    pub fn trial(&self, trial: u32, n_norms: usize) -> Option<&[f64]> {
-        if trial == 0 || trial > self.trials {
+    /// The errors of trial `trial` (1-based), one per norm, if recorded; `n_norms` is the
+    /// study's norm count.
+    pub fn trial(&self, trial: u32, n_norms: usize) -> Option<Vec<f64>> {
+        if trial == 0 || trial > self.trials || self.errors.len() != n_norms {
             return None;
         }
-        let start = (trial as usize - 1) * n_norms;
-        self.errors.get(start..start + n_norms)
+        let t = trial as usize - 1;
+        self.errors
+            .iter()
+            .map(|norm| norm.get(t).copied())
+            .collect()
     }
 }
 
@@ -187,10 +202,18 @@ impl JobRecord {
                     job_key_hex(curve.job_key)
                 )));
             }
-            if curve.errors.len() != curve.trials as usize * n {
+            if curve.errors.len() != n {
                 return Err(bad(format!(
-                    "curve has {} values for {} trials of {n} norms",
-                    curve.errors.len(),
+                    "curve has {} norms, the study records {n}",
+                    curve.errors.len()
+                )));
+            }
+            if let Some((j, norm)) = (curve.errors.iter().enumerate())
+                .find(|(_, norm)| norm.len() != curve.trials as usize)
+            {
+                return Err(bad(format!(
+                    "curve of norm {j} has {} values for {} trials",
+                    norm.len(),
                     curve.trials
                 )));
             }

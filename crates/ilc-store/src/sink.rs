@@ -432,8 +432,12 @@ mod tests {
                 CurveRows {
                     job_key: u128::from(j) * 0x1_0000_0001,
                     trials,
-                    errors: (0..trials * 2)
-                        .map(|i| (j as f64 + 1.0) / f64::from(i + 1))
+                    errors: (0..2)
+                        .map(|k| {
+                            (0..trials)
+                                .map(|t| (j as f64 + 1.0) / f64::from(2 * t + k + 1))
+                                .collect()
+                        })
                         .collect(),
                 }
             })

@@ -380,6 +380,17 @@ impl ResultsWriter {
         self.jobs.len()
     }
 
+    /// Make room for `jobs` more jobs before the next commit (at most
+    /// [`WriterOptions::auto_commit_jobs`]): the pending rows and keys are then allocated once
+    /// instead of grown, and copied, as the jobs arrive. Only a hint: pushing more is fine.
+    pub fn reserve(&mut self, jobs: usize) {
+        let jobs = jobs
+            .min(self.options.auto_commit_jobs.max(1))
+            .saturating_sub(self.jobs.len());
+        self.jobs.reserve(jobs);
+        self.pending_keys.reserve(jobs);
+    }
+
     /// Add a finished job (its rows in all tables). Commits by itself when the uncommitted rows of any table
     /// reach [`WriterOptions::auto_commit_rows`] or the uncommitted jobs [`WriterOptions::auto_commit_jobs`]. A key already committed or pending is
     /// [`StoreError::DuplicateJob`]; a record not matching the layout is [`StoreError::InvalidRow`].

@@ -158,6 +158,7 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
             .count() as u64,
     };
     let todo = planned.saturating_sub(already);
+    writer.reserve(usize::try_from(todo).unwrap_or(usize::MAX));
     let shard_text = shard.map_or(String::new(), |s| format!(" shard {s}"));
     eprintln!(
         "ilc-sweep run: study {}{shard_text}: {planned} jobs, {} already committed, {todo} to run on {} threads -> {}",
@@ -193,7 +194,7 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
                     }
                     converged += r.outcome.converged as u64;
                     diverged += r.outcome.diverged as u64;
-                    writer.push(job_record(&study, layout, n_norms, &r))?;
+                    writer.push(job_record(&study, layout, n_norms, *r))?;
                     show.job_done();
                 }
                 Event::ChunkDone { .. } => {
