@@ -282,7 +282,7 @@ mod tests {
         // Jobs of 0 to 6 trials, one key repeated in two separate runs (a dictionary value twice).
         let mut rows: Vec<CurveRows> = (0..40u32)
             .map(|j| CurveRows {
-                job_key: u128::from(j % 37) * 0x9e37_79b9_7f4a_7c15_f39c_c060_5ced_c834,
+                job_key: u128::from(j % 37).wrapping_mul(0x9e37_79b9_7f4a_7c15_f39c_c060_5ced_c834),
                 trials: j % 7,
                 errors: (0..2)
                     .map(|k| {

@@ -1,5 +1,5 @@
-//! Parquet part files: writing one (zstd, dictionary-encoded strings, bounded row groups, study metadata in
-//! the footer) under its temporary name, and reading one back (schema checked, batches streamed).
+//! Parquet part files: writing one (zstd but for the curves' error norms, dictionary-encoded strings, bounded
+//! row groups, study metadata in the footer) under its temporary name, and reading one back (schema checked, batches streamed).
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -104,10 +104,17 @@ fn properties(
         .set_sorting_columns(Some(sorting));
     // Measured values (norms, bounds, signals) almost never repeat: a dictionary for them is
     // built, then abandoned for plain encoding, on every page. Plain from the start.
+    // The curves table's error norms are the bulk of a run's bytes and are incompressible
+    // mantissas: zstd saved 12% of bench-e3's curves (12.2 -> 10.8 MB) for about 15% of the
+    // whole run's CPU time, so they are stored uncompressed. Everything else stays zstd (the jobs
+    // table's floats halve under it).
     for field in schema.fields() {
         if matches!(field.data_type(), DataType::Float64 | DataType::Float32) {
-            builder = builder
-                .set_column_dictionary_enabled(ColumnPath::from(field.name().as_str()), false);
+            let column = ColumnPath::from(field.name().as_str());
+            builder = builder.set_column_dictionary_enabled(column.clone(), false);
+            if table == Table::Curves {
+                builder = builder.set_column_compression(column, Compression::UNCOMPRESSED);
+            }
         }
     }
     Ok(builder.build())

@@ -93,7 +93,7 @@ fn siso_and_mimo_round_trip_exactly() {
 }
 
 #[test]
-fn files_are_zstd_dictionary_encoded_bounded_sorted_and_carry_the_study() {
+fn files_are_zstd_but_the_curves_norms_dictionary_encoded_bounded_sorted_and_carry_the_study() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
     let s = spec("hash-xyz", SignalLayout::SISO);
@@ -135,12 +135,18 @@ fn files_are_zstd_dictionary_encoded_bounded_sorted_and_carry_the_study() {
                     path.display()
                 );
                 for col in rg.columns() {
-                    assert!(
-                        matches!(col.compression(), Compression::ZSTD(_)),
-                        "{} not zstd",
-                        col.column_path()
-                    );
                     let name = col.column_path().string();
+                    // The curves' error norms are stored uncompressed (incompressible mantissas,
+                    // see part.rs); every other column is zstd.
+                    let raw = table == Table::Curves && name.starts_with("err_");
+                    if raw {
+                        assert_eq!(col.compression(), Compression::UNCOMPRESSED, "{name}");
+                    } else {
+                        assert!(
+                            matches!(col.compression(), Compression::ZSTD(_)),
+                            "{name} not zstd"
+                        );
+                    }
                     if [
                         "study",
                         "plant",
