@@ -1111,3 +1111,34 @@ fn a_folder_of_another_results_schema_version_is_bad_input_and_left_alone() {
     assert_eq!(summary.status.code(), Some(2), "{summary:?}");
     assert_eq!(std::fs::read_to_string(&manifest).unwrap(), edited);
 }
+
+#[test]
+fn a_manifest_part_name_leading_outside_the_folder_is_a_damaged_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("results");
+    run_ok(&small(), &out, &[]);
+    let manifest = out.join("_manifest").join("manifest.json");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    let edited = text.replacen("\"part-000001.parquet\"", "\"../../x.parquet\"", 1);
+    assert_ne!(edited, text, "no part-000001.parquet in:\n{text}");
+    std::fs::write(&manifest, &edited).unwrap();
+    // The named file exists (a copy of a real part), so only the name check can refuse it.
+    let part = std::fs::read_dir(out.join("jobs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .unwrap();
+    std::fs::copy(&part, tmp.path().join("x.parquet")).unwrap();
+    let o = cli().arg("summary").arg(&out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(74), "{stderr}");
+    assert!(
+        stderr.contains(&manifest.display().to_string()) && stderr.contains("../../x.parquet"),
+        "{stderr}"
+    );
+    let r = run(&small(), &out, &[]);
+    assert_eq!(r.code, 74, "{}", r.stderr);
+    assert!(r.stderr.contains("../../x.parquet"), "{}", r.stderr);
+    assert_eq!(std::fs::read_to_string(&manifest).unwrap(), edited);
+    assert!(tmp.path().join("x.parquet").exists());
+}

@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{io_err, Result, StoreError};
 use crate::layout::{
-    fsync_dir, manifest_tmp_name, rename, writer_manifest_path, writer_of_manifest_file,
-    MAIN_WRITER, MANIFEST_DIR,
+    fsync_dir, manifest_tmp_name, part_owner, rename, writer_manifest_path,
+    writer_of_manifest_file, MAIN_WRITER, MANIFEST_DIR,
 };
 use crate::schema::{NormSet, SignalLayout, Table, SCHEMA_VERSION};
 
@@ -194,6 +194,24 @@ fn read_manifest_file(path: &Path) -> Result<Option<Manifest>> {
                 None => "the row counts of its jobs parts add up to more than 2^64".to_string(),
             },
         });
+    }
+    // Part names are joined to the table folders to read, stat, rename and delete files: a name that
+    // is not one this store writes (`../../x`, an absolute path, a sub-folder) would reach outside the
+    // results folder, so it makes the manifest unusable rather than being followed.
+    for table in Table::ALL {
+        for (i, part) in manifest.parts(table).iter().enumerate() {
+            if part_owner(&part.file).is_none() {
+                return Err(StoreError::CorruptManifest {
+                    path: path.to_path_buf(),
+                    reason: format!(
+                        "{}_parts[{i}].file is `{}`, not a part file name of this store \
+                         (`part-NNNNNN.parquet` or `part-<writer>-NNNNNN.parquet`, no folders)",
+                        table.name(),
+                        part.file.escape_debug()
+                    ),
+                });
+            }
+        }
     }
     // The channel counts size the signals table's schema (one column per channel): a hand-edited
     // count of 10^9 would otherwise build a billion column names before anything is read.

@@ -383,3 +383,53 @@ fn summary_counts_match_the_rows() {
     let text = s.to_string();
     assert!(text.starts_with("53 jobs: "), "{text}");
 }
+
+#[test]
+fn a_manifest_naming_a_part_outside_the_folder_is_corrupt_and_nothing_outside_is_touched() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    for k in 0..6 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.commit().unwrap();
+    drop(w);
+    // A copy of a real part outside the results folder, where `jobs/../../outside.parquet` points.
+    let part = ResultsReader::open(&dir).unwrap().part_paths(Table::Jobs)[0].clone();
+    let outside = tmp.path().join("outside.parquet");
+    std::fs::copy(&part, &outside).unwrap();
+    let original = std::fs::read_to_string(manifest_path(&dir)).unwrap();
+    let name = part.file_name().unwrap().to_str().unwrap();
+    for bad in [
+        "../../outside.parquet",
+        "/etc/passwd",
+        "sub/part-000001.parquet",
+        "..",
+    ] {
+        let edited = original.replacen(&format!("\"{name}\""), &format!("{bad:?}"), 1);
+        assert_ne!(edited, original);
+        std::fs::write(manifest_path(&dir), &edited).unwrap();
+        let err = ResultsReader::open(&dir).unwrap_err();
+        assert!(matches!(err, StoreError::CorruptManifest { .. }), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains(&manifest_path(&dir).display().to_string())
+                && msg.contains("jobs_parts[0].file")
+                && msg.contains(bad),
+            "{msg}"
+        );
+        let err = ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, small_options())
+            .unwrap_err();
+        assert!(matches!(err, StoreError::CorruptManifest { .. }), "{err}");
+        assert!(ilc_store::compact(&dir, "t", &small_options()).is_err());
+    }
+    assert_eq!(
+        std::fs::read(&outside).unwrap(),
+        std::fs::read(&part).unwrap()
+    );
+    // --fresh still starts the folder over (it is recognisably ours), and leaves outside.parquet alone.
+    let (_w, report) =
+        ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Fresh, small_options()).unwrap();
+    assert_eq!(report.resumed_jobs, 0);
+    assert!(outside.exists());
+}
