@@ -295,3 +295,60 @@ fn slurm_refuses_shard_counts_that_would_write_millions_of_scripts() {
         .stderr(predicate::str::contains("is not a folder"));
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
 }
+
+#[test]
+fn a_refused_slurm_invocation_creates_no_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    // Each is refused after the study is read: more shards than jobs, a time limit within the
+    // signal lead, a results path sbatch cannot take, a time that is no time.
+    for (out, extra, says) in [
+        (
+            "a/results",
+            &["--shards", "7"][..],
+            "more than the study's 6 jobs",
+        ),
+        (
+            "b/results",
+            &["--shards", "2", "--time", "1"][..],
+            "must be longer than 120 s",
+        ),
+        ("c d/results", &["--shards", "2"][..], "cannot contain ' '"),
+        (
+            "e/results",
+            &["--shards", "2", "--time", "soon"][..],
+            "not a Slurm time limit",
+        ),
+    ] {
+        let out = dir.path().join(out);
+        cli()
+            .arg("slurm")
+            .arg(minimal())
+            .args(extra)
+            .args(["--max-array-size", "1001", "--out"])
+            .arg(&out)
+            .assert()
+            .code(2)
+            .stderr(predicate::str::contains(says));
+        let top = dir
+            .path()
+            .join(out.strip_prefix(dir.path()).unwrap().iter().next().unwrap());
+        assert!(
+            !top.exists(),
+            "refused `slurm {extra:?}` created {}",
+            top.display()
+        );
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    // An accepted one creates the folder, with `..` resolved the way the created folder resolves.
+    let out = dir.path().join("f/../g/results");
+    cli()
+        .arg("slurm")
+        .arg(minimal())
+        .args(["--shards", "2", "--max-array-size", "1001", "--out"])
+        .arg(&out)
+        .assert()
+        .code(0);
+    let made = dir.path().canonicalize().unwrap().join("g/results");
+    assert!(made.join("_slurm/submit.sh").is_file());
+    assert!(!dir.path().join("f").exists());
+}

@@ -1,7 +1,7 @@
 //! `ilc-sweep slurm STUDY --shards N [--out DIR] ...`: writes the sbatch scripts that run a study as a
 //! Slurm job array (one task per shard, all writing into one results folder) and prints how to submit.
 
-use std::path::{Path, PathBuf};
+use std::path::{Component, Path, PathBuf};
 
 use anyhow::Context;
 use ilc_slurm::{query_max_array_size, render, MaxArraySizeSource, SbatchOptions, TimeLimit};
@@ -42,26 +42,72 @@ pub struct Args {
 /// Most job arrays (sbatch scripts) one `ilc-sweep slurm` writes.
 const MAX_ARRAYS: u32 = 1000;
 
-/// Canonical absolute form of a folder that may not exist yet (it is created).
+/// Canonical absolute form of results folder `dir`, which need not exist yet (nothing is created):
+/// the longest existing ancestor canonicalised, followed by the rest of `dir` with `.` and `..`
+/// resolved (they name folders that do not exist, so no symbolic link can be involved). This is
+/// the path that `dir.canonicalize()` gives once the folder is created.
 fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
     // The store's error for a results path that is (or lies under) a file: exit 2, one message.
     let not_a_folder = || ilc_store::StoreError::NotAFolder {
         path: dir.to_path_buf(),
     };
-    if dir.exists() && !dir.is_dir() {
+    let base = if dir.is_absolute() {
+        dir.to_path_buf()
+    } else {
+        std::env::current_dir()
+            .context("finding the current folder")?
+            .join(dir)
+    };
+    // The longest prefix of `base` that exists (the root always does), canonicalised.
+    let comps: Vec<Component> = base.components().collect();
+    let mut found = None;
+    for k in (1..=comps.len()).rev() {
+        let prefix: PathBuf = comps[..k].iter().collect();
+        match prefix.canonicalize() {
+            Ok(c) => {
+                found = Some((c, k));
+                break;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+                return Err(not_a_folder().into())
+            }
+            Err(e) => return Err(e).with_context(|| format!("resolving {}", dir.display())),
+        }
+    }
+    let (canonical, k) =
+        found.with_context(|| format!("resolving {}: no part of it exists", dir.display()))?;
+    if !canonical.is_dir() {
         return Err(not_a_folder().into());
     }
-    if let Err(e) = std::fs::create_dir_all(dir) {
+    let mut out = canonical;
+    for c in &comps[k..] {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    Ok(out)
+}
+
+/// Create results folder `out` (an absolute path from [`absolute_dir`]).
+fn create_dir(out: &Path) -> anyhow::Result<()> {
+    if let Err(e) = std::fs::create_dir_all(out) {
         if matches!(
             e.kind(),
             std::io::ErrorKind::NotADirectory | std::io::ErrorKind::AlreadyExists
         ) {
-            return Err(not_a_folder().into());
+            return Err(ilc_store::StoreError::NotAFolder {
+                path: out.to_path_buf(),
+            }
+            .into());
         }
-        return Err(e).with_context(|| format!("creating {}", dir.display()));
+        return Err(e).with_context(|| format!("creating {}", out.display()));
     }
-    dir.canonicalize()
-        .with_context(|| format!("resolving {}", dir.display()))
+    Ok(())
 }
 
 /// Writes the scripts.
@@ -130,7 +176,10 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         ))
         .into());
     }
+    // Every check is done (render refuses paths and values sbatch cannot take): only now is
+    // anything created, so a refused invocation leaves no trace.
     let plan = render(&opts)?;
+    create_dir(&out)?;
     let written = plan.write()?;
     println!(
         "study {}: {jobs} jobs in {} shards, {} array(s) (MaxArraySize {}), results -> {}",
