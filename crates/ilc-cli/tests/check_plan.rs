@@ -352,3 +352,70 @@ fn a_refused_slurm_invocation_creates_no_folder() {
     assert!(made.join("_slurm/submit.sh").is_file());
     assert!(!dir.path().join("f").exists());
 }
+
+#[test]
+fn slurm_refuses_empty_or_blank_partition_and_time_while_parsing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("results");
+    for (flag, value, expected) in [
+        ("--partition", "", "expected a partition name"),
+        ("--partition", "  ", "expected a partition name"),
+        ("--partition", "\t", "expected a partition name"),
+        ("--time", "", "not a Slurm time limit (empty); use minutes"),
+        (
+            "--time",
+            "   ",
+            "not a Slurm time limit (empty); use minutes",
+        ),
+    ] {
+        cli()
+            .arg("slurm")
+            .arg(minimal())
+            .args([
+                "--shards",
+                "2",
+                "--max-array-size",
+                "1001",
+                flag,
+                value,
+                "--out",
+            ])
+            .arg(&out)
+            .assert()
+            .code(2)
+            // clap's own message: the option, the value, then what is expected
+            .stderr(predicate::str::contains(format!(
+                "invalid value '{value}' for '{flag}"
+            )))
+            .stderr(predicate::str::contains(expected));
+        assert!(
+            !out.exists(),
+            "`slurm {flag} {value:?}` created {}",
+            out.display()
+        );
+    }
+    // A real partition name is written as given.
+    cli()
+        .arg("slurm")
+        .arg(minimal())
+        .args([
+            "--shards",
+            "2",
+            "--max-array-size",
+            "1001",
+            "--partition",
+            "compute",
+            "--out",
+        ])
+        .arg(&out)
+        .assert()
+        .code(0);
+    let script = std::fs::read_dir(out.join("_slurm"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "sbatch"))
+        .unwrap();
+    assert!(std::fs::read_to_string(script)
+        .unwrap()
+        .contains("#SBATCH --partition=compute\n"));
+}

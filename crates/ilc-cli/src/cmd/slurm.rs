@@ -29,10 +29,10 @@ pub struct Args {
     cpus_per_task: u32,
     /// Time limit per task, in any sbatch format (`30` minutes, `4:00:00`, `1-12:00:00`); the task gets
     /// USR1 120 s before it, commits and exits.
-    #[arg(long, value_name = "T")]
-    time: Option<String>,
+    #[arg(long, value_name = "T", value_parser = parse_time)]
+    time: Option<TimeLimit>,
     /// Partition to submit to (default: the cluster's default).
-    #[arg(long, value_name = "P")]
+    #[arg(long, value_name = "P", value_parser = parse_partition)]
     partition: Option<String>,
     /// The cluster's MaxArraySize (default: read from `scontrol show config`, else Slurm's 1001).
     #[arg(long, value_name = "M")]
@@ -41,6 +41,30 @@ pub struct Args {
 
 /// Most job arrays (sbatch scripts) one `ilc-sweep slurm` writes.
 const MAX_ARRAYS: u32 = 1000;
+
+/// `--time`: one of sbatch's time formats (refused while parsing the command line, before anything
+/// is written).
+fn parse_time(text: &str) -> Result<TimeLimit, String> {
+    TimeLimit::parse(text).map_err(|e| {
+        // clap names the option and the value itself
+        let msg = e.to_string();
+        msg.strip_prefix(&format!("--time '{text}': "))
+            .map_or(msg.clone(), str::to_string)
+    })
+}
+
+/// `--partition`: a partition name, not empty or white space only (`--partition ''` would write
+/// `#SBATCH --partition=`, which sbatch rejects at submission).
+fn parse_partition(text: &str) -> Result<String, String> {
+    if text.trim().is_empty() {
+        return Err(
+            "expected a partition name as `sinfo -s` lists it (for example `compute`); \
+                    leave --partition out to use the cluster's default partition"
+                .to_string(),
+        );
+    }
+    Ok(text.to_string())
+}
 
 /// Canonical absolute form of results folder `dir`, which need not exist yet (nothing is created):
 /// the longest existing ancestor canonicalised, followed by the rest of `dir` with `.` and `..`
@@ -144,7 +168,7 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     let mut opts = SbatchOptions::new(study_path, &out, binary, args.shards);
     opts.throttle = args.throttle;
     opts.cpus_per_task = args.cpus_per_task;
-    opts.time = args.time.as_deref().map(TimeLimit::parse).transpose()?;
+    opts.time = args.time;
     opts.partition = args.partition;
     opts.max_array_size = match args.max_array_size {
         Some(m) => Some((m, MaxArraySizeSource::User)),
