@@ -12,8 +12,10 @@ pub(crate) struct Loaded {
 }
 
 /// Reads a CSV file: comma-separated numbers, one row per sample; an optional first line of
-/// column names (a column named `t` or `time` is the time column, checked against the grid
-/// and not an output); blank lines and lines starting with `#` are skipped.
+/// column names, none of them a number (a column named `t` or `time` is the time column,
+/// checked against the grid and not an output); blank lines and lines starting with `#` are
+/// skipped. Any other line with a field that is not a number is an error naming the line and
+/// the column, the first line included when it mixes numbers and text.
 pub(crate) fn load_csv(path: &Path, shown: &str) -> Result<Loaded, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {shown}: {}", io_words(&e)))?;
@@ -50,6 +52,25 @@ pub(crate) fn load_csv(path: &Path, shown: &str) -> Result<Loaded, String> {
                 rows.push(v);
             }
             Err(_) if rows.is_empty() && header.is_none() => {
+                // A header names every column: a line mixing numbers and text is a damaged data
+                // row (a typo in the first sample), not column names to skip.
+                if let Some(num) = cells.iter().position(|c| c.parse::<f64>().is_ok()) {
+                    let bad = cells
+                        .iter()
+                        .position(|c| c.parse::<f64>().is_err())
+                        .unwrap_or(0);
+                    return Err(format!(
+                        "{} line {} column {}: `{}` is not a number, and the line is no header \
+                         either (column {} is the number `{}`); a header line names every \
+                         column with text, a data row has a number in every column",
+                        shown,
+                        lineno + 1,
+                        bad + 1,
+                        cells[bad],
+                        num + 1,
+                        cells[num]
+                    ));
+                }
                 header = Some(
                     cells
                         .iter()
@@ -243,6 +264,41 @@ mod tests {
         assert!(load_csv(&dir.path().join("missing.csv"), "missing.csv")
             .unwrap_err()
             .contains("cannot read"));
+    }
+
+    #[test]
+    fn a_first_line_mixing_numbers_and_text_is_an_error_not_a_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("yd.csv");
+        // the second sample of the first row has a letter O for a zero: it was dropped as a header
+        std::fs::write(&p, "# samples\n0.5,1O\n1,2\n3,4\n").unwrap();
+        let e = load_csv(&p, "yd.csv").unwrap_err();
+        assert_eq!(
+            e,
+            "yd.csv line 2 column 2: `1O` is not a number, and the line is no header either \
+             (column 1 is the number `0.5`); a header line names every column with text, a data \
+             row has a number in every column"
+        );
+        // the same after a header, and any later non-numeric row, name their line and column
+        std::fs::write(&p, "t,y\nx,1\n0,2\n").unwrap();
+        let e = load_csv(&p, "yd.csv").unwrap_err();
+        assert!(
+            e.starts_with("yd.csv line 2 column 1: `x` is not a number"),
+            "{e}"
+        );
+        std::fs::write(&p, "t,y\n0,1\n0.5,2\n1,two\n").unwrap();
+        let e = load_csv(&p, "yd.csv").unwrap_err();
+        assert!(
+            e.starts_with("yd.csv line 4 column 2: `two` is not a number"),
+            "{e}"
+        );
+        // a header of names only is still one, whatever the names
+        std::fs::write(&p, "y 1, 2nd output\n1,2\n3,4\n").unwrap();
+        let l = load_csv(&p, "yd.csv").unwrap();
+        assert_eq!(
+            (l.time, l.columns),
+            (None, vec![vec![1.0, 3.0], vec![2.0, 4.0]])
+        );
     }
 
     #[test]

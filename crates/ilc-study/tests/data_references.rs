@@ -141,3 +141,27 @@ fn a_damaged_npy_file_is_refused_with_what_is_wrong_with_it() {
         );
     }
 }
+
+#[test]
+fn a_csv_whose_first_row_mixes_numbers_and_text_is_refused_not_skipped_as_a_header() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("data")).unwrap();
+    let text = MIMO.replace(
+        "[[references]]\nname = \"from-npy\"\nkind = \"npy\"\npath = \"yd.npy\"\n",
+        "",
+    );
+    // Four rows for a three-sample grid: read as a header and three rows, this passed.
+    std::fs::write(dir.path().join("data/yd.csv"), "0.5,1O\n1,10\n2,20\n3,30\n").unwrap();
+    let e = Study::from_toml(&text, Path::new("mimo.toml"), dir.path())
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        e,
+        "mimo.toml:17:8: references[0].path: data/yd.csv line 1 column 2: `1O` is not a number, \
+         and the line is no header either (column 1 is the number `0.5`); a header line names \
+         every column with text, a data row has a number in every column"
+    );
+    // A header of names only is fine.
+    std::fs::write(dir.path().join("data/yd.csv"), "y0,y1\n1,10\n2,20\n3,30\n").unwrap();
+    Study::from_toml(&text, Path::new("mimo.toml"), dir.path()).unwrap_or_else(|e| panic!("{e}"));
+}
