@@ -23,13 +23,6 @@ pub enum Norm {
     Lambda(f64),
 }
 
-fn fmt_param(x: f64) -> String {
-    format!("{x}")
-        .replace('.', "_")
-        .replace('-', "m")
-        .replace('+', "")
-}
-
 impl Norm {
     /// Checks p in [1, inf] and lambda > 0 finite.
     pub fn validate(&self) -> Result<(), CoreError> {
@@ -51,19 +44,6 @@ impl Norm {
     /// True for the norms the convergence theorem speaks about (Lp and sup, not lambda).
     pub fn is_lebesgue(&self) -> bool {
         !matches!(self, Norm::Lambda(_))
-    }
-
-    /// Stable column name: `err_l1`, `err_l2`, `err_linf` (Sup and Lp(inf)), `err_l<p>` for
-    /// other integer p, `err_lp_3_5` for p = 3.5, `err_lambda_<λ>` with `.` replaced by `_`
-    /// (e.g. `err_lambda_0_5`).
-    pub fn column_name(&self) -> String {
-        match *self {
-            Norm::Sup => "err_linf".to_string(),
-            Norm::Lp(p) if p.is_infinite() => "err_linf".to_string(),
-            Norm::Lp(p) if p.fract() == 0.0 && p < 1e15 => format!("err_l{}", p as u64),
-            Norm::Lp(p) => format!("err_lp_{}", fmt_param(p)),
-            Norm::Lambda(l) => format!("err_lambda_{}", fmt_param(l)),
-        }
     }
 
     /// The norm of a sample-major signal of `m` channels sampled with step `dt`.

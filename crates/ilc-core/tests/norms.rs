@@ -84,7 +84,7 @@ fn non_finite_samples_propagate() {
 }
 
 #[test]
-fn validation_and_names() {
+fn validation() {
     assert!(Norm::Lp(1.0).validate().is_ok());
     assert!(Norm::Lp(f64::INFINITY).validate().is_ok());
     assert!(matches!(
@@ -98,12 +98,4 @@ fn validation_and_names() {
     ));
     assert!(Norm::Lambda(-1.0).validate().is_err());
     assert!(Norm::Lambda(f64::INFINITY).validate().is_err());
-    assert_eq!(Norm::Lp(1.0).column_name(), "err_l1");
-    assert_eq!(Norm::Lp(2.0).column_name(), "err_l2");
-    assert_eq!(Norm::Sup.column_name(), "err_linf");
-    assert_eq!(Norm::Lp(f64::INFINITY).column_name(), "err_linf");
-    assert_eq!(Norm::Lp(3.5).column_name(), "err_lp_3_5");
-    assert_eq!(Norm::Lp(3.0).column_name(), "err_l3");
-    assert_eq!(Norm::Lambda(2.0).column_name(), "err_lambda_2");
-    assert_eq!(Norm::Lambda(0.5).column_name(), "err_lambda_0_5");
 }
