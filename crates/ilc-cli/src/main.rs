@@ -40,7 +40,8 @@ enum Command {
     Plan(cmd::plan::Args),
     /// Run a study (or one shard) into a Parquet results folder; resumes what was committed.
     Run(cmd::run::Args),
-    /// Summarise a results folder: outcomes, the theorem's condition, bound violations.
+    /// Summarise a results folder: outcomes, the theorem's condition, bound violations; first checks
+    /// that every committed part file (jobs, curves, signals) has its recorded size and rows.
     Summary(cmd::summary::Args),
     /// Write sbatch scripts that run a study as a Slurm job array (one task per shard, one results folder).
     Slurm(cmd::slurm::Args),

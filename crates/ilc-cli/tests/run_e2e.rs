@@ -1142,3 +1142,41 @@ fn a_manifest_part_name_leading_outside_the_folder_is_a_damaged_folder() {
     assert_eq!(std::fs::read_to_string(&manifest).unwrap(), edited);
     assert!(tmp.path().join("x.parquet").exists());
 }
+
+#[test]
+fn summary_of_a_folder_with_a_missing_or_truncated_curves_or_signals_part_exits_74() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("results");
+    run_ok(&small(), &out, &[]);
+    let ok = cli().arg("summary").arg(&out).output().unwrap();
+    assert_eq!(ok.status.code(), Some(0), "{ok:?}");
+    let first_part = |table: &str| {
+        let mut parts: Vec<PathBuf> = std::fs::read_dir(out.join(table))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        parts.sort();
+        parts.remove(0)
+    };
+    let curves = first_part("curves");
+    let kept = std::fs::read(&curves).unwrap();
+    std::fs::remove_file(&curves).unwrap();
+    let o = cli().arg("summary").arg(&out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(74), "{stderr}");
+    assert!(
+        stderr.contains(&curves.display().to_string()) && stderr.contains("missing"),
+        "{stderr}"
+    );
+    std::fs::write(&curves, &kept).unwrap();
+    let signals = first_part("signals");
+    let bytes = std::fs::read(&signals).unwrap();
+    std::fs::write(&signals, &bytes[..bytes.len() - 100]).unwrap();
+    let o = cli().arg("summary").arg(&out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(74), "{stderr}");
+    assert!(
+        stderr.contains(&signals.display().to_string()) && stderr.contains("bytes long"),
+        "{stderr}"
+    );
+}

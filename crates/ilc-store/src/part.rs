@@ -336,6 +336,13 @@ pub(crate) fn read_job_keys(path: &Path, expected: &SchemaRef) -> Result<Vec<Job
     Ok(keys)
 }
 
+/// Rows of a part file as its footer states them (nothing but the footer is read).
+pub(crate) fn read_row_count(path: &Path) -> Result<u64> {
+    let file = File::open(path).map_err(io_err("open", path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
+    Ok(u64::try_from(builder.metadata().file_metadata().num_rows()).unwrap_or(u64::MAX))
+}
+
 /// Footer key-value metadata of a part file.
 pub fn read_part_metadata(path: &Path) -> Result<Vec<(String, Option<String>)>> {
     let file = File::open(path).map_err(io_err("open", path))?;

@@ -14,7 +14,7 @@ use crate::manifest::{
     read_live_manifests, remove_writer_manifest, union_manifest, write_manifest, Absorbed, Manifest,
 };
 use crate::merge::merge_table;
-use crate::part::{read_job_keys, FileMeta};
+use crate::part::{read_job_keys, read_row_count, FileMeta};
 use crate::record::{CurveRows, JobRow, SignalRows};
 use crate::rows::{PartRows, TableRow};
 use crate::schema::{Table, TableSchemas, SCHEMA_VERSION};
@@ -158,8 +158,53 @@ impl ResultsReader {
         self.rows()
     }
 
-    /// Counts over the committed jobs.
+    /// Check every committed part file of every table against its manifest entry without reading
+    /// its data: it exists, has the recorded byte size, and its footer holds the recorded number of
+    /// rows. [`StoreError::CommittedPartDamaged`] (naming the file) otherwise.
+    pub fn verify_parts(&self) -> Result<()> {
+        for table in Table::ALL {
+            for part in self.manifest.parts(table) {
+                let path = self.part_path(table, &part.file);
+                let damaged = |reason: String| StoreError::CommittedPartDamaged {
+                    path: path.clone(),
+                    reason,
+                };
+                match std::fs::metadata(&path) {
+                    Ok(m) if m.len() == part.bytes => {}
+                    Ok(m) => {
+                        return Err(damaged(format!(
+                            "{} bytes long, the manifest recorded {}",
+                            m.len(),
+                            part.bytes
+                        )))
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                        return Err(damaged("missing".to_string()))
+                    }
+                    Err(e) => return Err(crate::error::io_err("stat", &path)(e)),
+                }
+                let rows = match read_row_count(&path) {
+                    Ok(rows) => rows,
+                    Err(StoreError::Parquet { source, .. }) => {
+                        return Err(damaged(format!("not a readable Parquet file ({source})")))
+                    }
+                    Err(e) => return Err(e),
+                };
+                if rows != part.rows {
+                    return Err(damaged(format!(
+                        "holding {rows} rows, the manifest recorded {}",
+                        part.rows
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Counts over the committed jobs, after [`Self::verify_parts`] (the curves and signals row
+    /// counts come from the manifest, so their files are checked to hold them).
     pub fn summary(&self) -> Result<Summary> {
+        self.verify_parts()?;
         let mut s = Summary {
             curve_rows: self.manifest.rows(Table::Curves),
             signal_rows: self.manifest.rows(Table::Signals),

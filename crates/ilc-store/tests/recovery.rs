@@ -433,3 +433,78 @@ fn a_manifest_naming_a_part_outside_the_folder_is_corrupt_and_nothing_outside_is
     assert_eq!(report.resumed_jobs, 0);
     assert!(outside.exists());
 }
+
+#[test]
+fn summary_refuses_missing_or_damaged_curves_and_signals_parts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good = tmp.path().join("good");
+    let (mut w, _) = open(&good);
+    for k in 0..12 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.finish().unwrap();
+    let reader = ResultsReader::open(&good).unwrap();
+    let s = reader.summary().unwrap();
+    assert_eq!(s.jobs, 12);
+    assert!(s.curve_rows > 0 && s.signal_rows > 0, "{s:?}");
+    let copy = |name: &str| {
+        let dir = tmp.path().join(name);
+        for entry in ["_manifest", "jobs", "curves", "signals"] {
+            std::fs::create_dir_all(dir.join(entry)).unwrap();
+            for f in std::fs::read_dir(good.join(entry)).unwrap() {
+                let f = f.unwrap().path();
+                std::fs::copy(&f, dir.join(entry).join(f.file_name().unwrap())).unwrap();
+            }
+        }
+        dir
+    };
+    let first_part =
+        |dir: &Path, table: Table| ResultsReader::open(dir).unwrap().part_paths(table)[0].clone();
+    for table in [Table::Curves, Table::Signals, Table::Jobs] {
+        // removed
+        let dir = copy(&format!("{}-missing", table.name()));
+        let part = first_part(&dir, table);
+        std::fs::remove_file(&part).unwrap();
+        let err = ResultsReader::open(&dir).unwrap().summary().unwrap_err();
+        assert!(
+            matches!(err, StoreError::CommittedPartDamaged { .. }),
+            "{err}"
+        );
+        assert!(
+            err.to_string().contains(&part.display().to_string())
+                && err.to_string().contains("missing"),
+            "{err}"
+        );
+        // truncated
+        let dir = copy(&format!("{}-truncated", table.name()));
+        let part = first_part(&dir, table);
+        let bytes = std::fs::read(&part).unwrap();
+        std::fs::write(&part, &bytes[..bytes.len() / 2]).unwrap();
+        let err = ResultsReader::open(&dir).unwrap().summary().unwrap_err();
+        assert!(
+            matches!(err, StoreError::CommittedPartDamaged { .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("bytes long"), "{err}");
+        // same size, other rows: the part of another commit (or folder) put in its place
+        let dir = copy(&format!("{}-other", table.name()));
+        let part = first_part(&dir, table);
+        let text = std::fs::read_to_string(manifest_path(&dir)).unwrap();
+        let mut m: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let rows = &mut m[format!("{}_parts", table.name())][0]["rows"];
+        *rows = (rows.as_u64().unwrap() + 1).into();
+        if table == Table::Jobs {
+            let jobs = &mut m["committed_jobs"];
+            *jobs = (jobs.as_u64().unwrap() + 1).into();
+        }
+        let edited = serde_json::to_string_pretty(&m).unwrap();
+        std::fs::write(manifest_path(&dir), edited).unwrap();
+        let err = ResultsReader::open(&dir).unwrap().summary().unwrap_err();
+        assert!(
+            matches!(err, StoreError::CommittedPartDamaged { .. })
+                && err.to_string().contains(&part.display().to_string())
+                && err.to_string().contains("manifest recorded"),
+            "{err}"
+        );
+    }
+}
