@@ -383,3 +383,128 @@ fn summary_counts_match_the_rows() {
     let text = s.to_string();
     assert!(text.starts_with("53 jobs: "), "{text}");
 }
+
+#[test]
+fn a_manifest_naming_a_part_outside_the_folder_is_corrupt_and_nothing_outside_is_touched() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let (mut w, _) = open(&dir);
+    for k in 0..6 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.commit().unwrap();
+    drop(w);
+    // A copy of a real part outside the results folder, where `jobs/../../outside.parquet` points.
+    let part = ResultsReader::open(&dir).unwrap().part_paths(Table::Jobs)[0].clone();
+    let outside = tmp.path().join("outside.parquet");
+    std::fs::copy(&part, &outside).unwrap();
+    let original = std::fs::read_to_string(manifest_path(&dir)).unwrap();
+    let name = part.file_name().unwrap().to_str().unwrap();
+    for bad in [
+        "../../outside.parquet",
+        "/etc/passwd",
+        "sub/part-000001.parquet",
+        "..",
+    ] {
+        let edited = original.replacen(&format!("\"{name}\""), &format!("{bad:?}"), 1);
+        assert_ne!(edited, original);
+        std::fs::write(manifest_path(&dir), &edited).unwrap();
+        let err = ResultsReader::open(&dir).unwrap_err();
+        assert!(matches!(err, StoreError::CorruptManifest { .. }), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains(&manifest_path(&dir).display().to_string())
+                && msg.contains("jobs_parts[0].file")
+                && msg.contains(bad),
+            "{msg}"
+        );
+        let err = ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, small_options())
+            .unwrap_err();
+        assert!(matches!(err, StoreError::CorruptManifest { .. }), "{err}");
+        assert!(ilc_store::compact(&dir, "t", &small_options()).is_err());
+    }
+    assert_eq!(
+        std::fs::read(&outside).unwrap(),
+        std::fs::read(&part).unwrap()
+    );
+    // --fresh still starts the folder over (it is recognisably ours), and leaves outside.parquet alone.
+    let (_w, report) =
+        ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Fresh, small_options()).unwrap();
+    assert_eq!(report.resumed_jobs, 0);
+    assert!(outside.exists());
+}
+
+#[test]
+fn summary_refuses_missing_or_damaged_curves_and_signals_parts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good = tmp.path().join("good");
+    let (mut w, _) = open(&good);
+    for k in 0..12 {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.finish().unwrap();
+    let reader = ResultsReader::open(&good).unwrap();
+    let s = reader.summary().unwrap();
+    assert_eq!(s.jobs, 12);
+    assert!(s.curve_rows > 0 && s.signal_rows > 0, "{s:?}");
+    let copy = |name: &str| {
+        let dir = tmp.path().join(name);
+        for entry in ["_manifest", "jobs", "curves", "signals"] {
+            std::fs::create_dir_all(dir.join(entry)).unwrap();
+            for f in std::fs::read_dir(good.join(entry)).unwrap() {
+                let f = f.unwrap().path();
+                std::fs::copy(&f, dir.join(entry).join(f.file_name().unwrap())).unwrap();
+            }
+        }
+        dir
+    };
+    let first_part =
+        |dir: &Path, table: Table| ResultsReader::open(dir).unwrap().part_paths(table)[0].clone();
+    for table in [Table::Curves, Table::Signals, Table::Jobs] {
+        // removed
+        let dir = copy(&format!("{}-missing", table.name()));
+        let part = first_part(&dir, table);
+        std::fs::remove_file(&part).unwrap();
+        let err = ResultsReader::open(&dir).unwrap().summary().unwrap_err();
+        assert!(
+            matches!(err, StoreError::CommittedPartDamaged { .. }),
+            "{err}"
+        );
+        assert!(
+            err.to_string().contains(&part.display().to_string())
+                && err.to_string().contains("missing"),
+            "{err}"
+        );
+        // truncated
+        let dir = copy(&format!("{}-truncated", table.name()));
+        let part = first_part(&dir, table);
+        let bytes = std::fs::read(&part).unwrap();
+        std::fs::write(&part, &bytes[..bytes.len() / 2]).unwrap();
+        let err = ResultsReader::open(&dir).unwrap().summary().unwrap_err();
+        assert!(
+            matches!(err, StoreError::CommittedPartDamaged { .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("bytes long"), "{err}");
+        // same size, other rows: the part of another commit (or folder) put in its place
+        let dir = copy(&format!("{}-other", table.name()));
+        let part = first_part(&dir, table);
+        let text = std::fs::read_to_string(manifest_path(&dir)).unwrap();
+        let mut m: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let rows = &mut m[format!("{}_parts", table.name())][0]["rows"];
+        *rows = (rows.as_u64().unwrap() + 1).into();
+        if table == Table::Jobs {
+            let jobs = &mut m["committed_jobs"];
+            *jobs = (jobs.as_u64().unwrap() + 1).into();
+        }
+        let edited = serde_json::to_string_pretty(&m).unwrap();
+        std::fs::write(manifest_path(&dir), edited).unwrap();
+        let err = ResultsReader::open(&dir).unwrap().summary().unwrap_err();
+        assert!(
+            matches!(err, StoreError::CommittedPartDamaged { .. })
+                && err.to_string().contains(&part.display().to_string())
+                && err.to_string().contains("manifest recorded"),
+            "{err}"
+        );
+    }
+}
