@@ -4,7 +4,7 @@
 //! | code | meaning |
 //! |---|---|
 //! | 0  | success (for `check`: every study is valid) |
-//! | 2  | bad input: invalid study file, unreadable study, bad command line or `--shard` value, a wrong or mismatched results folder (a file, another schema version) |
+//! | 2  | bad input: invalid study file, unreadable study, bad command line or `--shard` value, a wrong or mismatched results folder (a file, another schema version), a study that plans one job twice (found while running) |
 //! | 3  | interrupted (Ctrl-C / SIGTERM): the run stopped after committing the jobs already finished; rerunning resumes |
 //! | 4  | the run finished, but some jobs could not be run (their rows say why); diverging or ill-posed jobs are results, not failures, and exit 0 |
 //! | 5  | `collect`: the results are incomplete (missing, duplicated or foreign jobs); the `sbatch --array=...` lines to rerun are printed |
@@ -56,12 +56,27 @@ impl std::fmt::Display for UsageError {
 
 impl std::error::Error for UsageError {}
 
+/// A study that plans the same job (the same key) more than once, found while running it: grids
+/// too large for `check` to enumerate (a random draw of more than 1,000,000 values, a plant family
+/// beyond the duplicate check) can repeat a point. A defect of the study file, so exit 2.
+#[derive(Debug)]
+pub struct RepeatedJobs(pub String);
+
+impl std::fmt::Display for RepeatedJobs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for RepeatedJobs {}
+
 /// Maps an error to its exit code by the types in its chain.
 pub fn classify(err: &anyhow::Error) -> Exit {
     for cause in err.chain() {
         if cause.is::<StudyError>()
             || cause.is::<ShardError>()
             || cause.is::<UsageError>()
+            || cause.is::<RepeatedJobs>()
             || cause.is::<CountOverflow>()
         {
             return Exit::BadInput;

@@ -1180,3 +1180,68 @@ fn summary_of_a_folder_with_a_missing_or_truncated_curves_or_signals_part_exits_
         "{stderr}"
     );
 }
+
+/// A random gain draw too large for `check` to enumerate (1,100,000 values) between two adjacent
+/// floats repeats a value at once: the run commits what finished before the repeat and exits 2
+/// naming the study and the job, and a rerun (which skips the committed key's repeats) says so
+/// too instead of reporting a complete run.
+#[test]
+fn a_study_that_repeats_a_job_is_refused_while_running_with_exit_2() {
+    let tmp = tempfile::tempdir().unwrap();
+    let study = tmp.path().join("repeats.toml");
+    std::fs::write(
+        &study,
+        r#"
+[study]
+name = "repeats"
+seed = 1
+
+[sampling]
+dt = 0.05
+samples = 21
+
+[[plants]]
+name = "first-order"
+kind = "continuous"
+A = [[-2]]
+B = [[1]]
+C = [[2]]
+D = [[1]]
+
+[[references]]
+name = "sine"
+kind = "sine"
+amplitude = 1
+frequency = "5 rad/s"
+
+[[laws]]
+law = "p-type"
+gains.lp1 = { uniform = [0.5, 0.5000000000000001], n = 1100000, seed = 3 }
+
+[run]
+max_trials = 3
+"#,
+    )
+    .unwrap();
+    let check = cli().arg("check").arg(&study).output().unwrap();
+    assert_eq!(check.status.code(), Some(0), "{check:?}");
+    let out = tmp.path().join("results");
+    let r = run(&study, &out, &[]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains(&study.display().to_string())
+            && r.stderr.contains("repeats an earlier job")
+            && r.stderr.contains("Use fewer draws"),
+        "{}",
+        r.stderr
+    );
+    let committed = ResultsReader::open(&out).unwrap().manifest().committed_jobs;
+    assert!(committed >= 1, "the jobs before the repeat are committed");
+    let again = run(&study, &out, &[]);
+    assert_eq!(again.code, 2, "{}", again.stderr);
+    assert!(
+        again.stderr.contains("repeat") && again.stderr.contains(&study.display().to_string()),
+        "{}",
+        again.stderr
+    );
+}

@@ -111,10 +111,18 @@ impl<K: Ord + Clone + Debug> Coverage<K> {
                 .ok_or(SlurmError::ShardOutOfRange { shard, shards })?;
             p.planned += 1;
             if let Some(prev) = entries.get(&key) {
-                return Err(SlurmError::DuplicatePlannedKey {
-                    key: format!("{key:?}"),
-                    first: prev.planned.unwrap_or(shard),
-                    second: shard,
+                let first = prev.planned.unwrap_or(shard);
+                return Err(if first == shard {
+                    SlurmError::RepeatedPlannedKey {
+                        key: format!("{key:?}"),
+                        shard,
+                    }
+                } else {
+                    SlurmError::DuplicatePlannedKey {
+                        key: format!("{key:?}"),
+                        first,
+                        second: shard,
+                    }
                 });
             }
             entries.insert(
@@ -222,6 +230,32 @@ mod tests {
             .shards
             .iter()
             .all(|s| s.state() == ShardState::Complete && s.planned == 3));
+    }
+
+    #[test]
+    fn a_key_planned_twice_is_the_studys_repeat_in_one_shard_and_a_planner_bug_across_two() {
+        let mut same = plan();
+        same.push((1, "k01".to_string()));
+        let err = Coverage::compute(4, same, plan()).unwrap_err();
+        assert!(
+            matches!(&err, SlurmError::RepeatedPlannedKey { shard: 1, .. }),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("twice"), "{err}");
+        let mut across = plan();
+        across.push((2, "k01".to_string()));
+        let err = Coverage::compute(4, across, plan()).unwrap_err();
+        assert!(
+            matches!(
+                &err,
+                SlurmError::DuplicatePlannedKey {
+                    first: 1,
+                    second: 2,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
     }
 
     #[test]

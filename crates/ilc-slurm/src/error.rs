@@ -89,7 +89,20 @@ pub enum SlurmError {
         /// The number of shards in the plan.
         shards: u32,
     },
-    /// The planned key sets contradict themselves (a planner bug, never a user error).
+    /// The study plans one job key twice within a shard: two points of its grids give the same job
+    /// (grids too large for `check` to enumerate can repeat a value). A defect of the study file.
+    #[error(
+        "the study plans job key {key} twice (in shard {shard}): two points of its grids give the same \
+         job; `check` enumerates grids only up to 1,000,000 values, so a larger random draw can repeat a \
+         value. Use fewer draws, another seed or distinct values"
+    )]
+    RepeatedPlannedKey {
+        /// The key, as Debug text.
+        key: String,
+        /// The shard planning it.
+        shard: u32,
+    },
+    /// One key planned in two different shards (a planner bug: a key's shard follows from the key).
     #[error("planned job key {key} appears in shard {first} and again in shard {second}")]
     DuplicatePlannedKey {
         /// The key, as Debug text.

@@ -16,7 +16,7 @@ use ilc_engine::{EngineOptions, Event, Executor};
 use ilc_store::{NormSet, OpenMode, ResultsSpec, ResultsWriter, WriterOptions};
 use ilc_study::{ShardSpec, Study};
 
-use crate::exit::{Exit, UsageError};
+use crate::exit::{Exit, RepeatedJobs, UsageError};
 use crate::records::{job_record, norm_names, signal_layout};
 
 /// How progress is shown.
@@ -194,7 +194,19 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
                     }
                     converged += r.outcome.converged as u64;
                     diverged += r.outcome.diverged as u64;
-                    writer.push(job_record(&study, layout, n_norms, *r))?;
+                    let index = r.job.index;
+                    match writer.push(job_record(&study, layout, n_norms, *r)) {
+                        Err(ilc_store::StoreError::DuplicateJob { job_key }) => {
+                            // Keep what finished before it, then refuse the study.
+                            writer.commit()?;
+                            return Err(RepeatedJobs(format!(
+                                "{}: the plan's job {index} (counting from 0; key {job_key}) repeats an earlier job: {REPEAT_CAUSE}. The jobs finished before it are committed.",
+                                args.study.display()
+                            ))
+                            .into());
+                        }
+                        other => other?,
+                    }
                     show.job_done();
                 }
                 Event::ChunkDone { .. } => {
@@ -219,6 +231,16 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         manifest.committed_jobs,
         out.display()
     );
+    // Every planned job is either run or skipped as committed; skipping more jobs than there are
+    // committed keys means a committed key is planned twice (a rerun of a study that repeats a job).
+    if stats.skipped > already {
+        return Err(RepeatedJobs(format!(
+            "{}: {} planned jobs repeat jobs already committed: {REPEAT_CAUSE}.",
+            args.study.display(),
+            stats.skipped - already
+        ))
+        .into());
+    }
     // A signal that arrives after the last job was taken stops nothing: the run is complete.
     let complete = already + stats.jobs >= planned;
     if stats.stopped && stop.load(Ordering::SeqCst) && !complete {
@@ -233,6 +255,11 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     }
     Ok(Exit::Ok)
 }
+
+/// Why a study can plan one job twice although `check` accepts it, and the fix.
+const REPEAT_CAUSE: &str = "two points of its grids give the same job. `check` enumerates grids only up \
+to 1,000,000 values, so a larger random draw can repeat a value, and a plant family larger than that can hold \
+the same model twice. Use fewer draws, another seed or distinct values";
 
 /// Progress: an indicatif bar, plain lines, or nothing.
 enum Display {
