@@ -8,7 +8,7 @@
 use std::collections::VecDeque;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Condvar, Mutex};
 
 use parquet::arrow::arrow_writer::ArrowColumnChunk;
 
@@ -328,70 +328,119 @@ pub(crate) fn plan_part<'a, T: TableRow + Sync>(
 }
 
 /// Writes planned part files: the row groups of all of them are encoded at once on up to
-/// `threads` threads (the encoding is most of a commit's work), then each file is assembled in
-/// order, footed and fsynced. On an error every file is removed and the error returned.
+/// `threads` threads (the encoding is most of a commit's work) while the calling thread assembles
+/// the files, each as soon as its row groups are encoded: appended in order, footed and fsynced.
+/// The largest file's row groups are encoded first, so its writing and fsync overlap the encoding
+/// of the others. The parts are returned in `planned` order; the bytes of every file are those of
+/// a one-thread run. On an error every file is removed and the error returned.
 pub(crate) fn write_planned(
     ctx: &WriteCtx,
     dir: &Path,
     planned: Vec<PlannedPart<'_>>,
     threads: usize,
 ) -> Result<Vec<StagedPart>> {
-    let mut files = Vec::with_capacity(planned.len());
-    let mut tasks = Vec::new();
-    for p in planned {
+    let count = planned.len();
+    // Stable: equal sizes keep their planned order.
+    let mut planned: Vec<(usize, PlannedPart<'_>)> = planned.into_iter().enumerate().collect();
+    planned.sort_by_key(|(_, p)| std::cmp::Reverse(p.group_rows.iter().sum::<u64>()));
+    let mut files = Vec::with_capacity(count);
+    let mut tasks: Vec<RowGroupTask<'_>> = Vec::new();
+    for (position, p) in planned {
         tasks.extend(p.tasks);
-        files.push((p.table, p.file, p.name, p.jobs, p.group_rows));
+        files.push((position, p.table, p.file, p.name, p.jobs, p.group_rows));
     }
-    let mut chunks = run_tasks(tasks, threads).into_iter();
-    let mut staged: Vec<StagedPart> = Vec::with_capacity(files.len());
-    // A file not finished when an error returns is removed by its drop; finished ones here.
-    let result = (|| -> Result<()> {
-        for (table, mut file, name, jobs, group_rows) in files {
-            for rows in group_rows {
-                let encoded = chunks.next().unwrap_or_else(|| {
-                    Err(StoreError::Internal {
-                        what: format!("{name}: a row group was not encoded"),
-                    })
-                })?;
-                file.append(encoded, rows)?;
-            }
-            let (rows, bytes) = file.finish()?;
-            staged.push(StagedPart::new(ctx, dir, table, name, (rows, bytes, jobs)));
+    let encoded = EncodedGroups::new(tasks.len());
+    let queue = Mutex::new(tasks.into_iter().enumerate().collect::<VecDeque<_>>());
+    let mut staged: Vec<(usize, StagedPart)> = Vec::with_capacity(count);
+    let result = std::thread::scope(|s| {
+        for _ in 0..threads.clamp(1, encoded.len().max(1)) {
+            s.spawn(|| loop {
+                let next = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front();
+                let Some((i, task)) = next else { break };
+                // A panic in an encoder must not leave the assembler waiting for its group.
+                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(task))
+                    .unwrap_or_else(|_| {
+                        Err(StoreError::Internal {
+                            what: format!("encoding row group {i} of a commit panicked"),
+                        })
+                    });
+                encoded.put(i, r);
+            });
         }
-        Ok(())
-    })();
+        // A file not finished when an error returns is removed by its drop; finished ones below.
+        let result = (|| -> Result<()> {
+            let mut next_group = 0;
+            for (position, table, mut file, name, jobs, group_rows) in files {
+                for rows in group_rows {
+                    file.append(encoded.take(next_group)?, rows)?;
+                    next_group += 1;
+                }
+                let (rows, bytes) = file.finish()?;
+                staged.push((
+                    position,
+                    StagedPart::new(ctx, dir, table, name, (rows, bytes, jobs)),
+                ));
+            }
+            Ok(())
+        })();
+        if result.is_err() {
+            // Encoders stop after their current group.
+            queue.lock().unwrap_or_else(|p| p.into_inner()).clear();
+        }
+        result
+    });
+    staged.sort_by_key(|(position, _)| *position);
+    let staged: Vec<StagedPart> = staged.into_iter().map(|(_, s)| s).collect();
     if result.is_err() {
         discard(&staged);
     }
     result.map(|()| staged)
 }
 
-/// Runs `tasks` on up to `threads` scoped threads (in the caller's thread when one suffices);
-/// results in task order.
-fn run_tasks<R: Send>(tasks: Vec<Box<dyn FnOnce() -> R + Send + '_>>, threads: usize) -> Vec<R> {
-    let n = tasks.len();
-    let threads = threads.min(n);
-    if threads <= 1 {
-        return tasks.into_iter().map(|t| t()).collect();
-    }
-    let queue = Mutex::new(tasks.into_iter().enumerate().collect::<VecDeque<_>>());
-    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..n).map(|_| None).collect());
-    std::thread::scope(|s| {
-        for _ in 0..threads {
-            s.spawn(|| loop {
-                let next = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front();
-                let Some((i, task)) = next else { break };
-                let r = task();
-                results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
-            });
+/// The encoded row groups of a commit, filled by the encoding threads in any order and taken by
+/// the assembling thread in file order.
+struct EncodedGroups {
+    slots: Mutex<Vec<Option<Result<Vec<ArrowColumnChunk>>>>>,
+    filled: Condvar,
+}
+
+impl EncodedGroups {
+    fn new(groups: usize) -> Self {
+        Self {
+            slots: Mutex::new((0..groups).map(|_| None).collect()),
+            filled: Condvar::new(),
         }
-    });
-    results
-        .into_inner()
-        .unwrap_or_else(|p| p.into_inner())
-        .into_iter()
-        .map(|r| r.expect("every task ran to completion"))
-        .collect()
+    }
+
+    fn len(&self) -> usize {
+        self.slots.lock().unwrap_or_else(|p| p.into_inner()).len()
+    }
+
+    fn put(&self, group: usize, encoded: Result<Vec<ArrowColumnChunk>>) {
+        let mut slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
+        slots[group] = Some(encoded);
+        self.filled.notify_all();
+    }
+
+    /// Waits until `group` is encoded and takes it.
+    fn take(&self, group: usize) -> Result<Vec<ArrowColumnChunk>> {
+        let mut slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            match slots.get_mut(group) {
+                None => {
+                    return Err(StoreError::Internal {
+                        what: format!("row group {group} of a commit was not planned"),
+                    })
+                }
+                Some(slot) => {
+                    if let Some(encoded) = slot.take() {
+                        return encoded;
+                    }
+                }
+            }
+            slots = self.filled.wait(slots).unwrap_or_else(|p| p.into_inner());
+        }
+    }
 }
 
 #[cfg(test)]
@@ -490,6 +539,83 @@ mod tests {
                     "row groups of {row_group_rows}, batches of {batch_rows}, {threads} threads: \
                      the files differ"
                 );
+            }
+        }
+    }
+
+    /// Several parts in one commit: written largest first, returned in planned order, each with
+    /// the bytes it has when written alone on one thread.
+    #[test]
+    fn parts_of_one_commit_come_back_in_planned_order_with_their_own_bytes() {
+        let c = ctx(16, 8);
+        let (small, large) = (curves(7), curves(90));
+        let root = tempfile::tempdir().unwrap();
+        let alone = |rows: &[CurveRows], name: &str| {
+            let dir = root.path().join(name);
+            staging(&dir);
+            let mut next = 1;
+            let planned = plan_part(&c, &dir, &mut next, rows).unwrap().unwrap();
+            let staged = write_planned(&c, &dir, vec![planned], 1).unwrap();
+            std::fs::read(&staged[0].tmp).unwrap()
+        };
+        let (small_bytes, large_bytes) = (alone(&small, "small"), alone(&large, "large"));
+        for threads in [1, 2, 3] {
+            let dir = root.path().join(format!("both-{threads}"));
+            staging(&dir);
+            let mut next = 1;
+            let planned = vec![
+                plan_part(&c, &dir, &mut next, &small).unwrap().unwrap(),
+                plan_part(&c, &dir, &mut next, &large).unwrap().unwrap(),
+            ];
+            let staged = write_planned(&c, &dir, planned, threads).unwrap();
+            assert_eq!(staged.len(), 2);
+            assert_eq!(
+                staged[0].entry.file,
+                part_name(&c.writer, 1),
+                "{threads} threads"
+            );
+            assert_eq!(
+                staged[1].entry.file,
+                part_name(&c.writer, 2),
+                "{threads} threads"
+            );
+            assert!(std::fs::read(&staged[0].tmp).unwrap() == small_bytes);
+            assert!(std::fs::read(&staged[1].tmp).unwrap() == large_bytes);
+        }
+    }
+
+    /// A row group whose encoding fails or panics fails the whole write: the error comes back
+    /// (no hang waiting for the group) and no file of the commit is left, finished or not.
+    #[test]
+    fn a_failing_or_panicking_row_group_leaves_no_file() {
+        let c = ctx(16, 8);
+        let (small, large) = (curves(7), curves(90));
+        let root = tempfile::tempdir().unwrap();
+        for (case, panics) in [("error", false), ("panic", true)] {
+            for (threads, bad) in [(1, 0), (2, 0), (2, 3), (3, 5)] {
+                let dir = root.path().join(format!("{case}-{threads}-{bad}"));
+                staging(&dir);
+                let mut next = 1;
+                let small_part = plan_part(&c, &dir, &mut next, &small).unwrap().unwrap();
+                let mut large_part = plan_part(&c, &dir, &mut next, &large).unwrap().unwrap();
+                // The large part is written first; group `bad` of it fails.
+                large_part.tasks[bad] = Box::new(move || {
+                    if panics {
+                        panic!("encoder panics");
+                    }
+                    Err(StoreError::Internal {
+                        what: "injected".into(),
+                    })
+                });
+                let err =
+                    write_planned(&c, &dir, vec![small_part, large_part], threads).unwrap_err();
+                let expected = if panics { "panicked" } else { "injected" };
+                assert!(err.to_string().contains(expected), "{err}");
+                let left: Vec<_> =
+                    std::fs::read_dir(writer_staging_dir(&dir, crate::layout::MAIN_WRITER))
+                        .unwrap()
+                        .collect();
+                assert!(left.is_empty(), "{case}, {threads} threads: {left:?}");
             }
         }
     }
