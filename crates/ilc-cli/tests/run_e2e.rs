@@ -39,8 +39,29 @@ fn small() -> PathBuf {
     fixture("small.toml")
 }
 
+/// `big.toml`; under an optimised build of the binary (`cargo test --release`) with trials four
+/// times as long (N = 81 instead of 21), so that the interrupt and crash tests still find the run
+/// going after its first commit (the release binary runs the fixture in about 0.2 s). The job count
+/// and every table's row count stay those of the fixture.
 fn big() -> PathBuf {
-    fixture("big.toml")
+    static RELEASE_COPY: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    if cfg!(debug_assertions) {
+        return fixture("big.toml");
+    }
+    RELEASE_COPY
+        .get_or_init(|| {
+            let text = std::fs::read_to_string(fixture("big.toml")).unwrap();
+            let slower = text.replace("horizon = 1.0     # N = 21", "horizon = 4.0     # N = 81");
+            assert_ne!(
+                slower, text,
+                "big.toml's horizon line changed; update big()"
+            );
+            let dir = tempfile::tempdir().unwrap().keep();
+            let path = dir.join("big.toml");
+            std::fs::write(&path, slower).unwrap();
+            path
+        })
+        .clone()
 }
 
 /// Jobs of `small.toml`: 3 plant cases (regular, arm with kappa 7 and 9) x 11 gain points
