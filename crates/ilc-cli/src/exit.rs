@@ -44,31 +44,34 @@ impl From<Exit> for ExitCode {
     }
 }
 
-/// A command-line usage problem found after clap parsing (e.g. conflicting options).
-#[derive(Debug)]
-pub struct UsageError(pub String);
+/// An error type that is only its message, for the classes [`classify`] tells apart by type.
+macro_rules! message_error {
+    ($(#[$doc:meta])* $name:ident) => {
+        $(#[$doc])*
+        #[derive(Debug)]
+        pub struct $name(pub String);
 
-impl std::fmt::Display for UsageError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+
+        impl std::error::Error for $name {}
+    };
 }
 
-impl std::error::Error for UsageError {}
+message_error!(
+    /// A command-line usage problem found after clap parsing (e.g. conflicting options).
+    UsageError
+);
 
-/// A study that plans the same job (the same key) more than once, found while running it: grids
-/// too large for `check` to enumerate (a random draw of more than 1,000,000 values, a plant family
-/// beyond the duplicate check) can repeat a point. A defect of the study file, so exit 2.
-#[derive(Debug)]
-pub struct RepeatedJobs(pub String);
-
-impl std::fmt::Display for RepeatedJobs {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for RepeatedJobs {}
+message_error!(
+    /// A study that plans the same job (the same key) more than once, found while running it: grids
+    /// too large for `check` to enumerate (a random draw of more than 1,000,000 values, a plant family
+    /// beyond the duplicate check) can repeat a point. A defect of the study file, so exit 2.
+    RepeatedJobs
+);
 
 /// Maps an error to its exit code by the types in its chain.
 pub fn classify(err: &anyhow::Error) -> Exit {

@@ -12,7 +12,7 @@ use crate::layout::{
     writer_of_lock_file, writer_of_manifest_file, writer_staging_dir, MAIN_WRITER, MANIFEST_DIR,
     STAGING_DIR,
 };
-use crate::manifest::{manifest_writers, Manifest};
+use crate::manifest::{manifest_writers, Manifest, PartEntry};
 use crate::part::read_job_keys;
 use crate::schema::{Table, TableSchemas};
 
@@ -160,25 +160,7 @@ pub(crate) fn recover(dir: &Path, id: &str, own: &Manifest, all: &Manifest) -> R
             fsync_dir(&tdir)?;
         }
         for part in own.parts(table) {
-            let path = tdir.join(&part.file);
-            let damaged = |reason: String| StoreError::CommittedPartDamaged {
-                path: path.clone(),
-                reason,
-            };
-            match std::fs::metadata(&path) {
-                Ok(m) if m.len() == part.bytes => {}
-                Ok(m) => {
-                    return Err(damaged(format!(
-                        "{} bytes long, the manifest recorded {}",
-                        m.len(),
-                        part.bytes
-                    )))
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                    return Err(damaged("missing".to_string()))
-                }
-                Err(e) => return Err(io_err("stat", &path)(e)),
-            }
+            check_part_size(&tdir.join(&part.file), part)?;
         }
     }
     // Everything left in this writer's staging is uncommitted (or a copy of a part already moved). The
@@ -303,6 +285,34 @@ pub(crate) fn known_writers(dir: &Path) -> Result<Vec<String>> {
     Ok(ids)
 }
 
+/// A committed part file `path` exists and has the byte size its manifest entry `part` records;
+/// [`StoreError::CommittedPartDamaged`] naming it otherwise.
+pub(crate) fn check_part_size(path: &Path, part: &PartEntry) -> Result<()> {
+    let damaged = |reason: String| StoreError::CommittedPartDamaged {
+        path: path.to_path_buf(),
+        reason,
+    };
+    match std::fs::metadata(path) {
+        Ok(m) if m.len() == part.bytes => Ok(()),
+        Ok(m) => Err(damaged(format!(
+            "{} bytes long, the manifest recorded {}",
+            m.len(),
+            part.bytes
+        ))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(damaged("missing".to_string())),
+        Err(e) => Err(io_err("stat", path)(e)),
+    }
+}
+
+/// The error for a committed part file `path` holding `rows` rows where its manifest entry `part`
+/// records another number.
+pub(crate) fn rows_mismatch(path: PathBuf, rows: u64, part: &PartEntry) -> StoreError {
+    StoreError::CommittedPartDamaged {
+        path,
+        reason: format!("holding {rows} rows, the manifest recorded {}", part.rows),
+    }
+}
+
 /// Largest capacity reserved up front from a count a manifest states (more grows as keys are read).
 pub(crate) const CAPACITY_HINT_CAP: u64 = 1 << 20;
 
@@ -329,14 +339,7 @@ pub(crate) fn load_keys(
         }
         let found = read_job_keys(&path, &schemas.jobs)?;
         if found.len() as u64 != part.rows {
-            return Err(StoreError::CommittedPartDamaged {
-                path,
-                reason: format!(
-                    "holding {} rows, the manifest recorded {}",
-                    found.len(),
-                    part.rows
-                ),
-            });
+            return Err(rows_mismatch(path, found.len() as u64, part));
         }
         for k in found {
             if !keys.insert(k) {

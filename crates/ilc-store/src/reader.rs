@@ -6,7 +6,9 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Result, StoreError};
-use crate::folder::{known_writers, recover, remove_unlisted_parts, Recovery};
+use crate::folder::{
+    check_part_size, known_writers, recover, remove_unlisted_parts, rows_mismatch, Recovery,
+};
 use crate::key::JobKey;
 use crate::layout::{part_owner, table_dir, writer_staging_dir, MAIN_WRITER};
 use crate::lock::FolderLock;
@@ -165,36 +167,19 @@ impl ResultsReader {
         for table in Table::ALL {
             for part in self.manifest.parts(table) {
                 let path = self.part_path(table, &part.file);
-                let damaged = |reason: String| StoreError::CommittedPartDamaged {
-                    path: path.clone(),
-                    reason,
-                };
-                match std::fs::metadata(&path) {
-                    Ok(m) if m.len() == part.bytes => {}
-                    Ok(m) => {
-                        return Err(damaged(format!(
-                            "{} bytes long, the manifest recorded {}",
-                            m.len(),
-                            part.bytes
-                        )))
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                        return Err(damaged("missing".to_string()))
-                    }
-                    Err(e) => return Err(crate::error::io_err("stat", &path)(e)),
-                }
+                check_part_size(&path, part)?;
                 let rows = match read_row_count(&path) {
                     Ok(rows) => rows,
                     Err(StoreError::Parquet { source, .. }) => {
-                        return Err(damaged(format!("not a readable Parquet file ({source})")))
+                        return Err(StoreError::CommittedPartDamaged {
+                            path,
+                            reason: format!("not a readable Parquet file ({source})"),
+                        })
                     }
                     Err(e) => return Err(e),
                 };
                 if rows != part.rows {
-                    return Err(damaged(format!(
-                        "holding {rows} rows, the manifest recorded {}",
-                        part.rows
-                    )));
+                    return Err(rows_mismatch(path, rows, part));
                 }
             }
         }

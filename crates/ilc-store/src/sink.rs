@@ -349,11 +349,12 @@ pub(crate) fn write_planned(
         tasks.extend(p.tasks);
         files.push((position, p.table, p.file, p.name, p.jobs, p.group_rows));
     }
-    let encoded = EncodedGroups::new(tasks.len());
+    let groups = tasks.len();
+    let encoded = EncodedGroups::new(groups);
     let queue = Mutex::new(tasks.into_iter().enumerate().collect::<VecDeque<_>>());
     let mut staged: Vec<(usize, StagedPart)> = Vec::with_capacity(count);
     let result = std::thread::scope(|s| {
-        for _ in 0..threads.clamp(1, encoded.len().max(1)) {
+        for _ in 0..threads.clamp(1, groups.max(1)) {
             s.spawn(|| loop {
                 let next = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front();
                 let Some((i, task)) = next else { break };
@@ -410,10 +411,6 @@ impl EncodedGroups {
             slots: Mutex::new((0..groups).map(|_| None).collect()),
             filled: Condvar::new(),
         }
-    }
-
-    fn len(&self) -> usize {
-        self.slots.lock().unwrap_or_else(|p| p.into_inner()).len()
     }
 
     fn put(&self, group: usize, encoded: Result<Vec<ArrowColumnChunk>>) {

@@ -17,6 +17,15 @@ fn open(dir: &Path) -> (ResultsWriter, ilc_store::OpenReport) {
     ResultsWriter::open(dir, spec("h", SISO), OpenMode::Resume, small_options()).unwrap()
 }
 
+/// A folder at `dir` with jobs `keys` pushed and committed by a writer that is then dropped.
+fn committed(dir: &Path, keys: std::ops::Range<u128>) {
+    let (mut w, _) = open(dir);
+    for k in keys {
+        w.push(record(k, SISO)).unwrap();
+    }
+    w.commit().unwrap();
+}
+
 fn counts(dir: &Path) -> (usize, usize, usize) {
     let r = ResultsReader::open(dir).unwrap();
     let jobs = r.jobs().collect::<Result<Vec<_>, _>>().unwrap().len();
@@ -83,12 +92,7 @@ fn resume_returns_exactly_the_committed_keys() {
 fn garbage_truncated_and_temporary_leftovers_are_cleaned_and_never_read() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
-    let (mut w, _) = open(&dir);
-    for k in 0..12 {
-        w.push(record(k, SISO)).unwrap();
-    }
-    w.commit().unwrap();
-    drop(w);
+    committed(&dir, 0..12);
     let committed = expected_counts(0..12);
     let jobs_dir = table_dir(&dir, Table::Jobs);
     let curves_dir = table_dir(&dir, Table::Curves);
@@ -150,12 +154,7 @@ fn garbage_truncated_and_temporary_leftovers_are_cleaned_and_never_read() {
 fn a_part_committed_but_not_yet_renamed_is_rolled_forward() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
-    let (mut w, _) = open(&dir);
-    for k in 0..9 {
-        w.push(record(k, SISO)).unwrap();
-    }
-    w.commit().unwrap();
-    drop(w);
+    committed(&dir, 0..9);
     // Simulate a crash after the manifest commit but before the rename of the new parts.
     let reader = ResultsReader::open(&dir).unwrap();
     let mut moved = Vec::new();
@@ -241,12 +240,7 @@ fn a_failed_commit_keeps_the_previous_commit_and_the_pending_jobs() {
 fn a_damaged_committed_part_is_reported_with_its_path() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
-    let (mut w, _) = open(&dir);
-    for k in 0..6 {
-        w.push(record(k, SISO)).unwrap();
-    }
-    w.commit().unwrap();
-    drop(w);
+    committed(&dir, 0..6);
     let part = ResultsReader::open(&dir).unwrap().part_paths(Table::Jobs)[0].clone();
     let bytes = std::fs::read(&part).unwrap();
     std::fs::write(&part, &bytes[..bytes.len() - 10]).unwrap();
@@ -388,12 +382,7 @@ fn summary_counts_match_the_rows() {
 fn a_manifest_naming_a_part_outside_the_folder_is_corrupt_and_nothing_outside_is_touched() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
-    let (mut w, _) = open(&dir);
-    for k in 0..6 {
-        w.push(record(k, SISO)).unwrap();
-    }
-    w.commit().unwrap();
-    drop(w);
+    committed(&dir, 0..6);
     // A copy of a real part outside the results folder, where `jobs/../../outside.parquet` points.
     let part = ResultsReader::open(&dir).unwrap().part_paths(Table::Jobs)[0].clone();
     let outside = tmp.path().join("outside.parquet");
