@@ -39,8 +39,8 @@ fn small() -> PathBuf {
     fixture("small.toml")
 }
 
-/// `big.toml`; under an optimised build of the binary (`cargo test --release`) with trials four
-/// times as long (N = 81 instead of 21), so that the interrupt and crash tests still find the run
+/// `big.toml`; under an optimised build of the binary (`cargo test --release`) with trials eight
+/// times as long (N = 161 instead of 21), so that the interrupt and crash tests still find the run
 /// going after its first commit (the release binary runs the fixture in about 0.2 s). The job count
 /// and every table's row count stay those of the fixture.
 fn big() -> PathBuf {
@@ -51,13 +51,14 @@ fn big() -> PathBuf {
     RELEASE_COPY
         .get_or_init(|| {
             let text = std::fs::read_to_string(fixture("big.toml")).unwrap();
-            let slower = text.replace("horizon = 1.0     # N = 21", "horizon = 4.0     # N = 81");
+            let slower = text.replace("horizon = 1.0     # N = 21", "horizon = 8.0     # N = 161");
             assert_ne!(
                 slower, text,
                 "big.toml's horizon line changed; update big()"
             );
-            let dir = tempfile::tempdir().unwrap().keep();
-            let path = dir.join("big.toml");
+            // One file per test process (nextest runs tests in parallel processes).
+            let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+                .join(format!("big-n161-{}.toml", std::process::id()));
             std::fs::write(&path, slower).unwrap();
             path
         })
