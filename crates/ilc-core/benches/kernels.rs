@@ -99,7 +99,9 @@ fn two_threads(c: &mut Criterion) {
 /// the state-space kernel on the runner's lane path and on the job-major path ([`PassesOnly`]),
 /// on one thread and on 2 threads (64 jobs per thread and call, as the engine batches them), with
 /// 50 trials per job (bench-e3) and, for the lane path, 500 (the per-job setup amortised: the
-/// per-trial rate). "elem/s" is trials per second.
+/// per-trial rate). "elem/s" is trials per second. `2threads` starts two threads per call, whose
+/// first batch allocates its lane blocks; `2pool` runs on a persistent 2-thread rayon pool, whose
+/// threads keep their blocks between calls, as the engine's workers do.
 fn runner(c: &mut Criterion) {
     let mut group = c.benchmark_group("runner_trials");
     group
@@ -107,6 +109,10 @@ fn runner(c: &mut Criterion) {
         .measurement_time(Duration::from_millis(1500))
         .sample_size(10);
     let (n, jobs, trials) = (201usize, 64usize, 50usize);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("a 2-thread pool");
     let set = E3Jobs::new(n, jobs);
     for trials in [trials, 10 * trials] {
         let settings = E3Jobs::settings(trials);
@@ -133,6 +139,9 @@ fn runner(c: &mut Criterion) {
                     })
                 })
             });
+            group.bench_function(BenchmarkId::new(id("2pool"), n), |b| {
+                b.iter(|| pool.join(|| run(lanes), || run(lanes)))
+            });
         }
     }
     // The n = 2 figure on a minimal second-order plant (the kernel runs E3 on one state).
@@ -152,6 +161,8 @@ fn runner(c: &mut Criterion) {
                 })
             })
         });
+        let id = format!("lane-path-minimal2/2pool/trials{trials}");
+        group.bench_function(BenchmarkId::new(id, n), |b| b.iter(|| pool.join(run, run)));
     }
     group.finish();
 }
