@@ -9,7 +9,8 @@
 #                               task is still running when USR1 arrives); `none` skips stage 4, whose
 #                               checks are specific to the real binary (the stand-in in fake/ needs it)
 #              ILC_E2E_SHARDS   shard count of the main run (default 4: more tasks than the node's 2 CPUs)
-#              ILC_E2E_PROFILE  release (default) or debug build of ilc-sweep
+#              ILC_E2E_PROFILE  release (default) or debug build of ilc-sweep (with ILC_E2E_BIN: how that binary
+#                               was built; a release binary gets a longer signal study, see stage 4)
 #              ILC_PYTHON       Python with pyarrow (default .venv/bin/python, which scripts/test-all.sh makes)
 #              ILC_E2E_VOLATILE comma-separated columns allowed to differ between runs (default wall_us)
 #              ILC_E2E_BIN      use this binary instead of building one; the harness checks itself with the
@@ -271,6 +272,14 @@ collect_ok "$part"
 check_compare "4-shard start finished by 3 shards == single machine" "$part"
 
 stage4() {
+# The signal study is sized for the test build (see its header). A release binary runs it in 1.5 s instead of
+# 7.5 s on two threads, so a shard finished before its first commit and USR1 found nothing to interrupt. For a
+# release binary, run a copy with a horizon 3x as long (N = 6001: the same jobs and rows; 6.7 s on two threads).
+if [ "$profile" = release ] && [ "$sig_study" = "$(readlink -f tests/slurm/e2e-signal.toml)" ]; then
+  grep -q '^horizon = 10.0$' "$sig_study" || bad "tests/slurm/e2e-signal.toml: no 'horizon = 10.0' line to lengthen for the release binary"
+  sed 's/^horizon = 10.0$/horizon = 30.0/' "$sig_study" >"$work/e2e-signal-release.toml"
+  sig_study=$work/e2e-signal-release.toml
+fi
 echo "== 4. USR1 to one running task of $sig_study, then resubmit what collect prints"
 # A longer study than the main one, so the task is still running when the signal arrives: the signalled
 # task must commit what it finished and exit 3 (ilc-sweep run's "interrupted", not killed by the signal),

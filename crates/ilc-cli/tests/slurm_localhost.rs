@@ -19,9 +19,17 @@ fn run_script(root: &PathBuf, script: &str) {
     let out = Command::new("bash")
         .arg(script)
         .current_dir(root)
-        // e2e.sh uses this binary instead of building a release one.
+        // e2e.sh uses this binary instead of building a release one, and sizes its signal study to
+        // how the binary was built (an optimised one, under `cargo test --release`, gets a longer one).
         .env("ILC_E2E_BIN", bin)
-        .env("ILC_E2E_PROFILE", "debug")
+        .env(
+            "ILC_E2E_PROFILE",
+            if cfg!(debug_assertions) {
+                "debug"
+            } else {
+                "release"
+            },
+        )
         .output()
         .unwrap_or_else(|e| panic!("cannot start bash {script}: {e}"));
     let stdout = String::from_utf8_lossy(&out.stdout);
