@@ -22,6 +22,17 @@ fn cli() -> Command {
     c
 }
 
+/// `ilc-sweep slurm minimal.toml ARGS --max-array-size 1001 --out OUT`.
+fn slurm(args: &[&str], out: &std::path::Path) -> Command {
+    let mut c = cli();
+    c.arg("slurm")
+        .arg(minimal())
+        .args(args)
+        .args(["--max-array-size", "1001", "--out"])
+        .arg(out);
+    c
+}
+
 #[test]
 fn check_accepts_a_valid_study() {
     cli()
@@ -258,26 +269,12 @@ fn slurm_refuses_shard_counts_that_would_write_millions_of_scripts() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("results");
     // 4294967295 shards of at most 1001 tasks: 4.3 million sbatch scripts (gigabytes) were written.
-    cli()
-        .arg("slurm")
-        .arg(minimal())
-        .args([
-            "--shards",
-            "4294967295",
-            "--max-array-size",
-            "1001",
-            "--out",
-        ])
-        .arg(&out)
+    slurm(&["--shards", "4294967295"], &out)
         .assert()
         .code(2)
         .stderr(predicate::str::contains("job arrays"));
     // More shards than the study's 6 jobs.
-    cli()
-        .arg("slurm")
-        .arg(minimal())
-        .args(["--shards", "7", "--max-array-size", "1001", "--out"])
-        .arg(&out)
+    slurm(&["--shards", "7"], &out)
         .assert()
         .code(2)
         .stderr(predicate::str::contains("more than the study's 6 jobs"));
@@ -285,11 +282,7 @@ fn slurm_refuses_shard_counts_that_would_write_millions_of_scripts() {
     // An output path that is a file.
     let file = dir.path().join("notes.txt");
     std::fs::write(&file, "keep me").unwrap();
-    cli()
-        .arg("slurm")
-        .arg(minimal())
-        .args(["--shards", "2", "--max-array-size", "1001", "--out"])
-        .arg(&file)
+    slurm(&["--shards", "2"], &file)
         .assert()
         .code(2)
         .stderr(predicate::str::contains("is not a folder"));
@@ -320,12 +313,7 @@ fn a_refused_slurm_invocation_creates_no_folder() {
         ),
     ] {
         let out = dir.path().join(out);
-        cli()
-            .arg("slurm")
-            .arg(minimal())
-            .args(extra)
-            .args(["--max-array-size", "1001", "--out"])
-            .arg(&out)
+        slurm(extra, &out)
             .assert()
             .code(2)
             .stderr(predicate::str::contains(says));
@@ -341,13 +329,7 @@ fn a_refused_slurm_invocation_creates_no_folder() {
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
     // An accepted one creates the folder, with `..` resolved the way the created folder resolves.
     let out = dir.path().join("f/../g/results");
-    cli()
-        .arg("slurm")
-        .arg(minimal())
-        .args(["--shards", "2", "--max-array-size", "1001", "--out"])
-        .arg(&out)
-        .assert()
-        .code(0);
+    slurm(&["--shards", "2"], &out).assert().code(0);
     let made = dir.path().canonicalize().unwrap().join("g/results");
     assert!(made.join("_slurm/submit.sh").is_file());
     assert!(!dir.path().join("f").exists());
@@ -368,19 +350,7 @@ fn slurm_refuses_empty_or_blank_partition_and_time_while_parsing() {
             "not a Slurm time limit (empty); use minutes",
         ),
     ] {
-        cli()
-            .arg("slurm")
-            .arg(minimal())
-            .args([
-                "--shards",
-                "2",
-                "--max-array-size",
-                "1001",
-                flag,
-                value,
-                "--out",
-            ])
-            .arg(&out)
+        slurm(&["--shards", "2", flag, value], &out)
             .assert()
             .code(2)
             // clap's own message: the option, the value, then what is expected
@@ -395,19 +365,7 @@ fn slurm_refuses_empty_or_blank_partition_and_time_while_parsing() {
         );
     }
     // A real partition name is written as given.
-    cli()
-        .arg("slurm")
-        .arg(minimal())
-        .args([
-            "--shards",
-            "2",
-            "--max-array-size",
-            "1001",
-            "--partition",
-            "compute",
-            "--out",
-        ])
-        .arg(&out)
+    slurm(&["--shards", "2", "--partition", "compute"], &out)
         .assert()
         .code(0);
     let script = std::fs::read_dir(out.join("_slurm"))

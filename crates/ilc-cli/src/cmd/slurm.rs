@@ -71,10 +71,6 @@ fn parse_partition(text: &str) -> Result<String, String> {
 /// resolved (they name folders that do not exist, so no symbolic link can be involved). This is
 /// the path that `dir.canonicalize()` gives once the folder is created.
 fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
-    // The store's error for a results path that is (or lies under) a file: exit 2, one message.
-    let not_a_folder = || ilc_store::StoreError::NotAFolder {
-        path: dir.to_path_buf(),
-    };
     let base = if dir.is_absolute() {
         dir.to_path_buf()
     } else {
@@ -94,7 +90,7 @@ fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
-                return Err(not_a_folder().into())
+                return Err(not_a_folder(dir))
             }
             Err(e) => return Err(e).with_context(|| format!("resolving {}", dir.display())),
         }
@@ -102,7 +98,7 @@ fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
     let (canonical, k) =
         found.with_context(|| format!("resolving {}: no part of it exists", dir.display()))?;
     if !canonical.is_dir() {
-        return Err(not_a_folder().into());
+        return Err(not_a_folder(dir));
     }
     let mut out = canonical;
     for c in &comps[k..] {
@@ -117,6 +113,14 @@ fn absolute_dir(dir: &Path) -> anyhow::Result<PathBuf> {
     Ok(out)
 }
 
+/// The store's error for a results path that is (or lies under) a file: exit 2, one message.
+fn not_a_folder(path: &Path) -> anyhow::Error {
+    ilc_store::StoreError::NotAFolder {
+        path: path.to_path_buf(),
+    }
+    .into()
+}
+
 /// Create results folder `out` (an absolute path from [`absolute_dir`]).
 fn create_dir(out: &Path) -> anyhow::Result<()> {
     if let Err(e) = std::fs::create_dir_all(out) {
@@ -124,10 +128,7 @@ fn create_dir(out: &Path) -> anyhow::Result<()> {
             e.kind(),
             std::io::ErrorKind::NotADirectory | std::io::ErrorKind::AlreadyExists
         ) {
-            return Err(ilc_store::StoreError::NotAFolder {
-                path: out.to_path_buf(),
-            }
-            .into());
+            return Err(not_a_folder(out));
         }
         return Err(e).with_context(|| format!("creating {}", out.display()));
     }
