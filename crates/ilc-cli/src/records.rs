@@ -28,9 +28,8 @@ pub fn signal_layout(study: &Study) -> SignalLayout {
         inputs: 1,
     };
     for p in &study.plants {
-        let ss = p.base.state_space();
-        layout.outputs = layout.outputs.max(ss.outputs());
-        layout.inputs = layout.inputs.max(ss.inputs());
+        layout.outputs = layout.outputs.max(p.base.outputs());
+        layout.inputs = layout.inputs.max(p.base.inputs());
     }
     layout
 }

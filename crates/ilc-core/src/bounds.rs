@@ -32,7 +32,12 @@ use faer::{Mat, MatRef};
 
 /// What the bounds read: Markov blocks, lead, K2 and the feedthrough I + D K2.
 pub(crate) struct BoundsData<'a> {
-    pub(crate) plant: &'a DiscretePlant,
+    /// Outputs m (rows of each Markov block).
+    pub(crate) m: usize,
+    /// Sampling step.
+    pub(crate) dt: f64,
+    /// The continuous plant a ZOH plant came from (for the continuous integrals).
+    pub(crate) continuous: Option<&'a crate::ContinuousPlant>,
     pub(crate) markov: MatRef<'a, f64>,
     pub(crate) lead: usize,
     pub(crate) k2: MatRef<'a, f64>,
@@ -137,7 +142,9 @@ impl Bounds {
     ) -> Result<Self, CoreError> {
         let p = prepare(plant, n_samples, lead, &law.k2)?;
         let data = BoundsData {
-            plant,
+            m: plant.n_outputs(),
+            dt: plant.dt(),
+            continuous: plant.continuous_source(),
             markov: p.markov.as_ref(),
             lead: p.lead,
             k2: law.k2.as_ref(),
@@ -170,11 +177,11 @@ impl Bounds {
 
     /// The discrete bounds (continuous integrals `None`) for any m x r plant.
     fn discrete_general(op: &BoundsData<'_>, law: &NormalisedLaw) -> Self {
-        let m = op.plant.n_outputs();
+        let m = op.m;
         let n = op.markov.nrows() / m;
         let lam = op.lead;
         let nc = n - lam;
-        let dt = op.plant.dt();
+        let dt = op.dt;
         let markov = op.markov;
         let hat = |j: usize| markov_block(markov, m, lam + j);
 
@@ -286,7 +293,7 @@ impl Bounds {
     fn discrete_siso(op: &BoundsData<'_>, h: &[f64], law: &NormalisedLaw) -> Self {
         let lam = op.lead;
         let nc = h.len() - lam;
-        let dt = op.plant.dt();
+        let dt = op.dt;
         let hat = &h[lam..];
         let k2 = op.k2[(0, 0)];
         // The empty sum of `Iterator::sum` (its start value), so nc = 1 matches too.
@@ -366,11 +373,11 @@ impl Bounds {
     /// Adds the continuous integrals when the plant came from [`crate::ContinuousPlant::zoh`].
     fn add_continuous(&mut self, op: &BoundsData<'_>, law: &NormalisedLaw) {
         let out = self;
-        let m = op.plant.n_outputs();
+        let m = op.m;
         let n = op.markov.nrows() / m;
-        let dt = op.plant.dt();
+        let dt = op.dt;
         {
-            if let Some(cp) = op.plant.continuous_source() {
+            if let Some(cp) = op.continuous {
                 let horizon = (n - 1) as f64 * dt;
                 // SISO: ||C e^(At) B K|| = |K| |C e^(At) B|, one integral (cached per operator).
                 let siso = cp.n_inputs() == 1 && cp.n_outputs() == 1;
@@ -404,7 +411,7 @@ fn siso_markov<'a>(op: &BoundsData<'a>, law: &NormalisedLaw) -> Option<&'a [f64]
     let one = |k: MatRef<'_, f64>| k.nrows() == 1 && k.ncols() == 1;
     let gains = [&law.k1, &law.ld1, &law.lp1, &law.k1_paper];
     if op.markov.ncols() != 1
-        || op.plant.n_outputs() != 1
+        || op.m != 1
         || !one(op.k2)
         || !one(op.feedthrough)
         || !one(op.feedthrough_inv)

@@ -115,6 +115,22 @@ pub enum CoreError {
         /// Lead (relative degree) in use.
         lead: usize,
     },
+    /// Stacked Markov parameters that are not a whole number of m x r blocks, or fewer blocks
+    /// than the horizon needs.
+    #[error(
+        "Markov parameters of {rows}x{cols} are not at least {n_samples} blocks of {outputs} \
+         output row(s) each: a trial of N samples needs h_0..h_(N-1)"
+    )]
+    MarkovShape {
+        /// Rows given.
+        rows: usize,
+        /// Columns given (inputs r).
+        cols: usize,
+        /// Outputs m (rows per block).
+        outputs: usize,
+        /// Samples N the operator needs.
+        n_samples: usize,
+    },
     /// All Markov parameters on the horizon vanish: the input cannot influence the output.
     #[error("all Markov parameters h_0..h_{} are zero (relative to tolerance): the input does not reach the output on this horizon", .n_samples.saturating_sub(1))]
     NoInputOutputCoupling {

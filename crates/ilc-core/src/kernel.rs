@@ -158,11 +158,17 @@ impl Kernel {
         matches!(self, Kernel::DenseLifted)
     }
 
-    /// A fresh kernel instance (with empty workspaces) for `op`.
+    /// A fresh kernel instance (with empty workspaces) for `op`. `StateSpace` on an operator
+    /// without a state-space model ([`Operator::from_markov`]) gives the FFT kernel.
     pub fn instantiate(&self, op: &Operator) -> Box<dyn TrialKernel + Send> {
         match self {
             Kernel::DenseLifted => Box::new(DenseLifted::default()),
-            Kernel::StateSpace => Box::new(StateSpaceLanes::new(op)),
+            Kernel::StateSpace => match StateSpaceLanes::try_new(op) {
+                Some(k) => Box::new(k),
+                // No state-space model (Markov parameters only): the FFT kernel reads only
+                // the Markov blocks, and its name is what the jobs table records.
+                None => Box::new(FftConvolution::new(op)),
+            },
             Kernel::Fft => Box::new(FftConvolution::new(op)),
         }
     }

@@ -4,7 +4,9 @@ use crate::bounds::Bounds;
 use crate::dense::{identity_plus, inf_norm, inverse_with_norm, mul};
 use crate::error::CoreError;
 use crate::law::NormalisedLaw;
-use crate::markov::{block_toeplitz_lower, free_response, markov_parameters, relative_degree};
+use crate::markov::{
+    block_toeplitz_lower, free_response, markov_block, markov_parameters, relative_degree,
+};
 use crate::plant::{check_finite, DiscretePlant};
 use faer::{Mat, MatRef};
 use std::sync::OnceLock;
@@ -26,13 +28,20 @@ pub enum Lead {
 
 /// Precomputed lifted operators for one (plant, N, lead, K2).
 ///
-/// Holds the Markov parameters, the lifted plant G, the free response O, and the
+/// Built from a state-space plant ([`Operator::new`], [`Operator::new_structured`]) or from
+/// the plant's Markov parameters alone ([`Operator::from_markov`]: a measured impulse
+/// response, with no state, no free response and no state-space kernel). Holds the Markov
+/// parameters, the lifted plant G, the free response O, and the
 /// closed-loop operators T = (I + G K2)^-1 G and S = (I + G K2)^-1, computed block by
 /// block with forward substitution over the Markov blocks (I + G K2 is block
 /// lower-triangular Toeplitz, so T and S are too); no dense general inverse is formed.
 #[derive(Debug, Clone)]
 pub struct Operator {
-    plant: DiscretePlant,
+    /// The state-space model, when the operator was built from one.
+    plant: Option<DiscretePlant>,
+    n_outputs: usize,
+    n_inputs: usize,
+    dt: f64,
     n_samples: usize,
     relative_degree: Option<usize>,
     lead: usize,
@@ -66,8 +75,7 @@ impl Operator {
         k2: &Mat<f64>,
     ) -> Result<Self, CoreError> {
         let op = Self::new_structured(plant, n_samples, lead, k2)?;
-        op.g();
-        op.closed_loop_stacked();
+        op.build_dense();
         Ok(op)
     }
 
@@ -91,7 +99,10 @@ impl Operator {
         } = prepare(plant, n_samples, lead, k2)?;
         let free = free_response(plant, n_samples);
         Ok(Self {
-            plant: plant.clone(),
+            plant: Some(plant.clone()),
+            n_outputs: plant.n_outputs(),
+            n_inputs: plant.n_inputs(),
+            dt: plant.dt(),
             n_samples,
             relative_degree,
             lead,
@@ -107,6 +118,78 @@ impl Operator {
             unit_kernel_integral: OnceLock::new(),
             kappa_k2: OnceLock::new(),
         })
+    }
+
+    /// The operators of a plant known only by its Markov parameters h_0 = D, h_1, ... (a
+    /// measured impulse response): `markov` stacks at least `n_samples` blocks of m x r
+    /// (block j = rows j m .. (j+1) m); blocks past `n_samples` are not read. Like
+    /// [`Operator::new_structured`], nothing N x N is built until a kernel asks for it.
+    ///
+    /// The plant has no state: the free response is empty (x0 has length 0) and only the
+    /// dense and FFT kernels apply. Errors as [`Operator::new`], and
+    /// [`CoreError::MarkovShape`] when `markov` is not a whole number of m x r blocks or has
+    /// fewer than `n_samples` of them, or `dt` is not positive and finite.
+    pub fn from_markov(
+        markov: MatRef<'_, f64>,
+        m: usize,
+        dt: f64,
+        n_samples: usize,
+        lead: Lead,
+        k2: &Mat<f64>,
+    ) -> Result<Self, CoreError> {
+        let r = markov.ncols();
+        let blocks = markov.nrows().checked_div(m).unwrap_or(0);
+        if m == 0 || r == 0 || markov.nrows() % m != 0 || blocks < n_samples {
+            return Err(CoreError::MarkovShape {
+                rows: markov.nrows(),
+                cols: r,
+                outputs: m,
+                n_samples,
+            });
+        }
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(CoreError::InvalidSetting {
+                field: "dt",
+                value: dt.to_string(),
+                why: "the sampling step must be positive and finite",
+            });
+        }
+        let markov = markov.subrows(0, n_samples * m).to_owned();
+        let Prepared {
+            markov,
+            relative_degree,
+            lead,
+            feedthrough,
+            feedthrough_inv,
+            feedthrough_condition,
+        } = prepare_markov(markov, m, n_samples, lead, k2)?;
+        Ok(Self {
+            plant: None,
+            n_outputs: m,
+            n_inputs: r,
+            dt,
+            n_samples,
+            relative_degree,
+            lead,
+            k2: k2.clone(),
+            markov,
+            g: OnceLock::new(),
+            free: Mat::zeros(n_samples * m, 0),
+            closed: OnceLock::new(),
+            blocks: OnceLock::new(),
+            feedthrough,
+            feedthrough_inv,
+            feedthrough_condition,
+            unit_kernel_integral: OnceLock::new(),
+            kappa_k2: OnceLock::new(),
+        })
+    }
+
+    /// Builds G and [T | -S] now (what [`Operator::new`] does up front), so that the
+    /// operator's [`heap_bytes`](Operator::heap_bytes) counts them before it is shared.
+    pub fn build_dense(&self) {
+        self.g();
+        self.closed_loop_stacked();
     }
 
     /// Whether any N x N matrix (G or [T | -S]) has been built.
@@ -160,9 +243,13 @@ impl Operator {
         })
     }
 
-    /// The discrete plant.
-    pub fn plant(&self) -> &DiscretePlant {
-        &self.plant
+    /// The discrete state-space plant (`None` for an operator built from Markov parameters).
+    pub fn plant(&self) -> Option<&DiscretePlant> {
+        self.plant.as_ref()
+    }
+    /// Number of states n (0 for an operator built from Markov parameters: no free response).
+    pub fn n_states(&self) -> usize {
+        self.plant.as_ref().map_or(0, DiscretePlant::n_states)
     }
     /// Number of samples N.
     pub fn n_samples(&self) -> usize {
@@ -170,15 +257,15 @@ impl Operator {
     }
     /// Outputs m.
     pub fn n_outputs(&self) -> usize {
-        self.plant.n_outputs()
+        self.n_outputs
     }
     /// Inputs r.
     pub fn n_inputs(&self) -> usize {
-        self.plant.n_inputs()
+        self.n_inputs
     }
     /// Sampling step.
     pub fn dt(&self) -> f64 {
-        self.plant.dt()
+        self.dt
     }
     /// The relative degree detected from the Markov parameters (`None`: no coupling).
     pub fn relative_degree(&self) -> Option<usize> {
@@ -252,7 +339,12 @@ impl Operator {
     /// The view of this operator that the bounds need.
     pub(crate) fn bounds_data(&self) -> crate::bounds::BoundsData<'_> {
         crate::bounds::BoundsData {
-            plant: &self.plant,
+            m: self.n_outputs,
+            dt: self.dt,
+            continuous: self
+                .plant
+                .as_ref()
+                .and_then(DiscretePlant::continuous_source),
             markov: self.markov.as_ref(),
             lead: self.lead,
             k2: self.k2.as_ref(),
@@ -281,8 +373,15 @@ pub(crate) fn prepare(
     lead: Lead,
     k2: &Mat<f64>,
 ) -> Result<Prepared, CoreError> {
-    let m = plant.n_outputs();
-    let r = plant.n_inputs();
+    check_gain_shape(k2, plant.n_inputs(), plant.n_outputs())?;
+    if n_samples == 0 {
+        return Err(CoreError::HorizonTooShort { n_samples, lead: 0 });
+    }
+    let markov = markov_parameters(plant, n_samples);
+    prepare_markov(markov, plant.n_outputs(), n_samples, lead, k2)
+}
+
+fn check_gain_shape(k2: &Mat<f64>, r: usize, m: usize) -> Result<(), CoreError> {
     if k2.nrows() != r || k2.ncols() != m {
         return Err(CoreError::GainShape {
             gain: "K2",
@@ -292,11 +391,21 @@ pub(crate) fn prepare(
             expected_cols: m,
         });
     }
-    check_finite("K2", k2.as_ref())?;
+    check_finite("K2", k2.as_ref())
+}
+
+/// [`prepare`] from stacked Markov blocks (`n_samples` blocks of m x r; D = h_0).
+pub(crate) fn prepare_markov(
+    markov: Mat<f64>,
+    m: usize,
+    n_samples: usize,
+    lead: Lead,
+    k2: &Mat<f64>,
+) -> Result<Prepared, CoreError> {
+    check_gain_shape(k2, markov.ncols(), m)?;
     if n_samples == 0 {
         return Err(CoreError::HorizonTooShort { n_samples, lead: 0 });
     }
-    let markov = markov_parameters(plant, n_samples);
     check_finite("Markov parameters", markov.as_ref())?;
     let relative_degree = relative_degree(markov.as_ref(), m);
     let lead = match lead {
@@ -306,7 +415,7 @@ pub(crate) fn prepare(
     if lead >= n_samples {
         return Err(CoreError::HorizonTooShort { n_samples, lead });
     }
-    let dk2 = mul(plant.d(), k2.as_ref());
+    let dk2 = mul(markov_block(markov.as_ref(), m, 0), k2.as_ref());
     let feedthrough = identity_plus(dk2.as_ref());
     let (feedthrough_inv, inv_norm) = inverse_with_norm(feedthrough.as_ref());
     let feedthrough_condition = inv_norm * (1.0 + inf_norm(dk2.as_ref()));

@@ -474,13 +474,7 @@ pub fn validate_job(op: &Operator, job: &JobInput<'_>) -> Result<(), CoreError> 
     }
     if let Some(x0) = job.x0 {
         let x = MatRef::from_column_major_slice(x0, x0.len(), 1);
-        shape(
-            "x0",
-            x,
-            op.plant().n_states(),
-            1,
-            "x0 has one entry per state",
-        )?;
+        shape("x0", x, op.n_states(), 1, "x0 has one entry per state")?;
     }
     let law = job.law;
     shape("K1", law.k1.as_ref(), r, m, "gains are r x m")?;
@@ -564,7 +558,7 @@ impl<'j, 'a> Batch<'j, 'a> {
         let n = op.n_samples();
         let m = op.n_outputs();
         let r = op.n_inputs();
-        let nx = op.plant().n_states();
+        let nx = op.n_states();
         let j = jobs.len();
         let lam = op.lead();
         let states = jobs.iter().map(|job| new_state(op, job, kernel)).collect();

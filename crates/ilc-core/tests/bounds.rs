@@ -298,7 +298,7 @@ proptest! {
     #[test]
     fn fitted_first_sample_recurrence_gives_the_spectral_radius(seed in any::<u64>()) {
         let (op, law, yd) = spectral_case(seed);
-        let d = op.plant().d()[(0, 0)];
+        let d = op.markov()[(0, 0)]; // h_0 = D
         let m0 = 1.0 + d * law.k2[(0, 0)];
         let c1 = (1.0 - d * law.k1[(0, 0)]) / m0;
         let c2 = -d * law.ld1[(0, 0)] / m0;
@@ -328,7 +328,7 @@ fn first_sample_ratio_tends_to_a_real_dominant_root() {
     let mut worst = 0.0_f64;
     for seed in 0..3000u64 {
         let (op, law, yd) = spectral_case(seed);
-        let d = op.plant().d()[(0, 0)];
+        let d = op.markov()[(0, 0)]; // h_0 = D
         let m0 = 1.0 + d * law.k2[(0, 0)];
         let ((r1, i1), (r2, i2)) =
             bounds::quadratic_roots(m0, 1.0 - d * law.k1[(0, 0)], d * law.ld1[(0, 0)]);

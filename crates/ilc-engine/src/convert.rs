@@ -7,7 +7,7 @@
 use faer::Mat;
 use ilc_core::{
     ContinuousPlant, CoreError, DiscretePlant, E0Convention, Gain, Gains, Law, Lead, Norm,
-    NormalisedLaw, Perturbation, RunSettings,
+    NormalisedLaw, Operator, Perturbation, RunSettings,
 };
 use ilc_study::{InitialInput, Job, LawKind, Matrix, PNorm, PlantModel, Record};
 
@@ -28,8 +28,8 @@ pub enum ConvertError {
         /// Plant inputs.
         inputs: usize,
     },
-    /// A discrete plant's own step differs from the job's dt.
-    #[error("discrete plant has dt = {plant_dt} but the job samples at dt = {job_dt}")]
+    /// A discrete or Markov plant's own step differs from the job's dt.
+    #[error("the plant has its own dt = {plant_dt} but the job samples at dt = {job_dt}")]
     DtMismatch {
         /// The plant's dt.
         plant_dt: f64,
@@ -44,29 +44,112 @@ fn rows(m: &Matrix) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// The discrete plant a job runs on (ZOH with the job's dt for continuous models).
-pub fn discrete_plant(job: &Job) -> Result<DiscretePlant, ConvertError> {
+/// What ilc-core builds a job's operator from.
+#[derive(Debug, Clone)]
+pub enum CorePlant {
+    /// A discrete state-space plant (the ZOH of a continuous model, or discrete as given).
+    StateSpace(DiscretePlant),
+    /// Markov parameters h_0..h_(N-1) of the job's N samples, stacked (N m x r).
+    Markov {
+        /// The stacked blocks.
+        blocks: Mat<f64>,
+        /// Outputs m.
+        outputs: usize,
+        /// Sampling step.
+        dt: f64,
+    },
+}
+
+impl CorePlant {
+    /// Outputs m.
+    pub fn n_outputs(&self) -> usize {
+        match self {
+            CorePlant::StateSpace(p) => p.n_outputs(),
+            CorePlant::Markov { outputs, .. } => *outputs,
+        }
+    }
+    /// Inputs r.
+    pub fn n_inputs(&self) -> usize {
+        match self {
+            CorePlant::StateSpace(p) => p.n_inputs(),
+            CorePlant::Markov { blocks, .. } => blocks.ncols(),
+        }
+    }
+    /// The state-space model, if there is one.
+    pub fn state_space(&self) -> Option<&DiscretePlant> {
+        match self {
+            CorePlant::StateSpace(p) => Some(p),
+            CorePlant::Markov { .. } => None,
+        }
+    }
+    /// The operator on `n_samples` samples; with `dense`, its N x N matrices built up front
+    /// (for the dense kernel, and so that the cache counts their bytes).
+    pub fn operator(
+        &self,
+        n_samples: usize,
+        lead: Lead,
+        k2: &Mat<f64>,
+        dense: bool,
+    ) -> Result<Operator, CoreError> {
+        match self {
+            CorePlant::StateSpace(p) if dense => Operator::new(p, n_samples, lead, k2),
+            CorePlant::StateSpace(p) => Operator::new_structured(p, n_samples, lead, k2),
+            CorePlant::Markov {
+                blocks,
+                outputs,
+                dt,
+            } => {
+                let op =
+                    Operator::from_markov(blocks.as_ref(), *outputs, *dt, n_samples, lead, k2)?;
+                if dense {
+                    op.build_dense();
+                }
+                Ok(op)
+            }
+        }
+    }
+}
+
+/// The plant a job runs on: the discrete state-space model (ZOH with the job's dt for
+/// continuous models), or the first N Markov parameters of a Markov plant.
+pub fn core_plant(job: &Job) -> Result<CorePlant, ConvertError> {
     let dt = job.sampling.dt;
+    let same_dt = |plant_dt: f64| {
+        if (plant_dt - dt).abs() > 1e-12 * dt.abs().max(plant_dt) {
+            Err(ConvertError::DtMismatch {
+                plant_dt,
+                job_dt: dt,
+            })
+        } else {
+            Ok(())
+        }
+    };
     match &job.plant.model {
         PlantModel::Continuous(ss) => {
             let p =
                 ContinuousPlant::from_rows(&rows(&ss.a), &rows(&ss.b), &rows(&ss.c), &rows(&ss.d))?;
-            Ok(p.zoh(dt)?)
+            Ok(CorePlant::StateSpace(p.zoh(dt)?))
         }
         PlantModel::Discrete { ss, dt: plant_dt } => {
-            if (plant_dt - dt).abs() > 1e-12 * dt.abs().max(*plant_dt) {
-                return Err(ConvertError::DtMismatch {
-                    plant_dt: *plant_dt,
-                    job_dt: dt,
-                });
-            }
-            Ok(DiscretePlant::from_rows(
+            same_dt(*plant_dt)?;
+            Ok(CorePlant::StateSpace(DiscretePlant::from_rows(
                 &rows(&ss.a),
                 &rows(&ss.b),
                 &rows(&ss.c),
                 &rows(&ss.d),
                 *plant_dt,
-            )?)
+            )?))
+        }
+        PlantModel::Markov(mk) => {
+            same_dt(mk.dt)?;
+            let (m, r) = (mk.outputs, mk.inputs());
+            // Validation keeps N within the parameters given; ilc-core checks it again.
+            let rows_needed = (job.sampling.n_samples * m).min(mk.blocks.rows);
+            Ok(CorePlant::Markov {
+                blocks: Mat::from_fn(rows_needed, r, |i, j| mk.blocks.get(i, j)),
+                outputs: m,
+                dt: mk.dt,
+            })
         }
     }
 }

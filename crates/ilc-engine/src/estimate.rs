@@ -70,26 +70,28 @@ fn case_work(
     kernel: Kernel,
     output: &OutputSettings,
 ) -> (f64, ilc_core::Kernel) {
-    let ss = plant.model.state_space();
     let n = sampling.n_samples;
-    let (m, r) = (ss.outputs(), ss.inputs());
-    // As the kernel: the states inputs reach and outputs see (same pattern as after the ZOH).
-    let states = ilc_core::structural_states(
-        ss.states(),
-        r,
-        m,
-        |i, j| ss.a.get(i, j),
-        |i, j| ss.b.get(i, j),
-        |i, j| ss.c.get(i, j),
-    )
-    .len();
-    let cost = KernelCost::estimate(n, Some(states), m, r);
+    let (m, r) = (plant.model.outputs(), plant.model.inputs());
+    // As the kernel: the states inputs reach and outputs see (same pattern as after the ZOH);
+    // none for a plant given by Markov parameters, which has no state-space kernel.
+    let states = plant.model.state_space().map(|ss| {
+        ilc_core::structural_states(
+            ss.states(),
+            r,
+            m,
+            |i, j| ss.a.get(i, j),
+            |i, j| ss.b.get(i, j),
+            |i, j| ss.c.get(i, j),
+        )
+        .len()
+    });
+    let cost = KernelCost::estimate(n, states, m, r);
     let chosen = crate::executor::choose(kernel, &cost);
     let per_trial = match chosen {
         ilc_core::Kernel::StateSpace if !perturbation.is_active() => {
             // The lane path: one fused pass per trial, the recursion's flops at the lane
             // pass's rate.
-            state_space_flops(n, states, m, r) / LANE_FLOPS_PER_NS + LANE_TRIAL_NS
+            state_space_flops(n, states.unwrap_or(0), m, r) / LANE_FLOPS_PER_NS + LANE_TRIAL_NS
         }
         k => {
             let kernel_ns = match k {
@@ -110,7 +112,7 @@ fn case_work(
                 0.0
             };
             let x0 = if perturbation.x0_sigma > 0.0 {
-                X0_NS_PER_SAMPLE_STATE * (n * m * ss.states()) as f64
+                X0_NS_PER_SAMPLE_STATE * (n * m * plant.model.states()) as f64
             } else {
                 0.0
             };
@@ -132,8 +134,7 @@ fn case_work(
 
 /// Building one operator of this plant and sampling, ns (see [`OPERATOR_NS`]).
 fn operator_work(plant: &PlantPoint, sampling: Sampling) -> f64 {
-    let ss = plant.model.state_space();
-    let pairs = (ss.outputs() * ss.inputs()) as f64;
+    let pairs = (plant.model.outputs() * plant.model.inputs()) as f64;
     OPERATOR_NS + OPERATOR_NS_PER_SAMPLE * sampling.n_samples as f64 * pairs
 }
 

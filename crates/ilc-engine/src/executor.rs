@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use faer::{Mat, Par};
 use ilc_core::{
-    run_batch_with_kernel, JobInput, JobOutcome, KernelCost, NormalisedLaw, Operator, RunSettings,
+    run_batch_with_kernel, JobInput, JobOutcome, KernelCost, NormalisedLaw, RunSettings,
     Termination,
 };
 use ilc_study::{Job, Kernel, Record, Reference, Study};
@@ -392,8 +392,7 @@ impl<'s> Executor<'s> {
     }
 
     fn prepare(&self, job: Job) -> Prepared {
-        let ss = job.plant.model.state_space();
-        let (m, r) = (ss.outputs(), ss.inputs());
+        let (m, r) = (job.plant.model.outputs(), job.plant.model.inputs());
         let law = convert::normalised_law(&job, m, r);
         let key = law.as_ref().ok().map(|law| OperatorKey {
             plant_index: job.plant.plant_index,
@@ -427,19 +426,22 @@ impl<'s> Executor<'s> {
             .clone();
         let job0 = first.job.clone();
         let built = self.cache.get_or_build(&key, || {
-            let plant = convert::discrete_plant(&job0).map_err(|e| match e {
+            let plant = convert::core_plant(&job0).map_err(|e| match e {
                 ConvertError::Core(c) => c,
                 other => core_error(&other.to_string()),
             })?;
             let n = job0.sampling.n_samples;
-            let kernel = kernel_for(self.study.kernel, &plant, n);
+            let kernel = kernel_for(
+                self.study.kernel,
+                plant.state_space(),
+                plant.n_outputs(),
+                plant.n_inputs(),
+                n,
+            );
             // Only the dense kernel reads the N x N lifted matrices: build them for it alone.
-            let op = if kernel.needs_dense() {
-                Operator::new(&plant, n, convert::lead(&job0), &k2)
-            } else {
-                Operator::new_structured(&plant, n, convert::lead(&job0), &k2)
-            };
-            op.map(Arc::new)
+            plant
+                .operator(n, convert::lead(&job0), &k2, kernel.needs_dense())
+                .map(Arc::new)
         });
         let op = match built {
             Ok(op) => op,
@@ -514,7 +516,13 @@ impl<'s> Executor<'s> {
                     }
                 })
                 .collect();
-            let kernel = kernel_for(study.kernel, op.plant(), op.n_samples());
+            let kernel = kernel_for(
+                study.kernel,
+                op.plant(),
+                op.n_outputs(),
+                op.n_inputs(),
+                op.n_samples(),
+            );
             let mut k = kernel.instantiate(&op);
             let outcomes = run_batch_with_kernel(&op, &inputs, k.as_mut(), Par::Seq);
             drop(inputs);
@@ -587,13 +595,15 @@ impl Iterator for PlanOrder {
 /// the batch, so results do not depend on threads or shards.
 pub fn kernel_for(
     kernel: Kernel,
-    plant: &ilc_core::DiscretePlant,
+    plant: Option<&ilc_core::DiscretePlant>,
+    m: usize,
+    r: usize,
     n_samples: usize,
 ) -> ilc_core::Kernel {
-    // The state-space kernel runs on the structural states only (its cost is theirs).
-    let n = plant.structural_states().len();
-    let (m, r) = (plant.n_outputs(), plant.n_inputs());
-    choose(kernel, &KernelCost::estimate(n_samples, Some(n), m, r))
+    // The state-space kernel runs on the structural states only (its cost is theirs); a plant
+    // given by Markov parameters (`None`) has no state-space kernel.
+    let n = plant.map(|p| p.structural_states().len());
+    choose(kernel, &KernelCost::estimate(n_samples, n, m, r))
 }
 
 /// The study's kernel setting resolved against the cost model's estimates.

@@ -173,6 +173,17 @@ pub fn plant_digest(p: &PlantPoint) -> Digest {
             c.key("time");
             c.str("discrete");
         }
+        PlantModel::Markov(mk) => {
+            c.map(4);
+            c.key("dt");
+            c.f64(mk.dt);
+            c.key("markov");
+            c.matrix(&mk.blocks);
+            c.key("outputs");
+            c.u64(mk.outputs as u64);
+            c.key("time");
+            c.str("markov");
+        }
     }
     c.key("x0");
     c.f64_list(&p.x0);

@@ -78,7 +78,9 @@ pub use key::{JobKey, SEMANTICS_VERSION};
 pub use law::{GainName, Gains, LawKind, LawSpec};
 pub use path::FieldPath;
 pub use plan::{EstimateBasis, Job, Jobs, PlanSummary};
-pub use plant::{Matrix, PlantKind, PlantModel, PlantPoint, PlantSpec, Sampling, StateSpace};
+pub use plant::{
+    MarkovModel, Matrix, PlantKind, PlantModel, PlantPoint, PlantSpec, Sampling, StateSpace,
+};
 pub use reference::{Reference, Signal};
 pub use settings::{
     E0Convention, InitialInput, Kernel, Lead, OutputSettings, PNorm, Perturbation, Record,

@@ -316,8 +316,8 @@ struct CaseCost {
 }
 
 fn case_cost(p: &PlantPoint, s: Sampling) -> CaseCost {
-    let ss = p.model.state_space();
-    let (m, r, n) = (ss.outputs() as f64, ss.inputs() as f64, s.n_samples as f64);
+    let (m, r) = (p.model.outputs() as f64, p.model.inputs() as f64);
+    let n = s.n_samples as f64;
     CaseCost {
         operator_bytes: 8.0 * n * n * (2.0 * m * r + m * m),
         workspace_bytes: 8.0 * n * (5.0 * m + 3.0 * r),

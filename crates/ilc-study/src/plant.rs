@@ -79,8 +79,36 @@ impl StateSpace {
     }
 }
 
+/// A plant known only by its Markov parameters h_0 = D, h_1, h_2, ... (a measured impulse
+/// response, sampled at `dt`): no state, no free response, no state-space kernel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MarkovModel {
+    /// Stacked blocks, shared by every job of the plant: block j (m x r) is rows
+    /// j m .. (j+1) m, so element (j m + a, b) is entry (a, b) of h_j.
+    pub blocks: Arc<Matrix>,
+    /// Outputs m (rows of each block).
+    pub outputs: usize,
+    /// The sampling step of the parameters in seconds (equal to the job's `sampling.dt`).
+    pub dt: f64,
+}
+
+impl MarkovModel {
+    /// Number of Markov parameters given (the longest trial has this many samples).
+    pub fn len(&self) -> usize {
+        self.blocks.rows / self.outputs.max(1)
+    }
+    /// Whether no parameter is given (never true for a validated study).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Inputs r (columns of each block).
+    pub fn inputs(&self) -> usize {
+        self.blocks.cols
+    }
+}
+
 /// A plant model ready for the engine: continuous (to be discretised by ZOH with the job's
-/// dt) or already discrete with its own step.
+/// dt), already discrete with its own step, or given by its Markov parameters.
 #[derive(Clone, Debug, PartialEq)]
 pub enum PlantModel {
     /// Continuous time; the engine discretises it with the job's `sampling.dt`.
@@ -92,13 +120,42 @@ pub enum PlantModel {
         /// The model's sampling step in seconds.
         dt: f64,
     },
+    /// Markov parameters only, sampled at their own `dt`.
+    Markov(MarkovModel),
 }
 
 impl PlantModel {
-    /// The state-space matrices (continuous or discrete).
-    pub fn state_space(&self) -> &StateSpace {
+    /// The state-space matrices (continuous or discrete); `None` for Markov parameters.
+    pub fn state_space(&self) -> Option<&StateSpace> {
         match self {
-            PlantModel::Continuous(ss) | PlantModel::Discrete { ss, .. } => ss,
+            PlantModel::Continuous(ss) | PlantModel::Discrete { ss, .. } => Some(ss),
+            PlantModel::Markov(_) => None,
+        }
+    }
+    /// Number of outputs m.
+    pub fn outputs(&self) -> usize {
+        match self {
+            PlantModel::Continuous(ss) | PlantModel::Discrete { ss, .. } => ss.outputs(),
+            PlantModel::Markov(mk) => mk.outputs,
+        }
+    }
+    /// Number of inputs r.
+    pub fn inputs(&self) -> usize {
+        match self {
+            PlantModel::Continuous(ss) | PlantModel::Discrete { ss, .. } => ss.inputs(),
+            PlantModel::Markov(mk) => mk.inputs(),
+        }
+    }
+    /// Number of states n (0 for Markov parameters).
+    pub fn states(&self) -> usize {
+        self.state_space().map_or(0, StateSpace::states)
+    }
+    /// The model's own sampling step (discrete and Markov models), which fixes the job's dt.
+    pub fn own_dt(&self) -> Option<f64> {
+        match self {
+            PlantModel::Continuous(_) => None,
+            PlantModel::Discrete { dt, .. } => Some(*dt),
+            PlantModel::Markov(mk) => Some(mk.dt),
         }
     }
 }
@@ -114,6 +171,8 @@ pub enum PlantKind {
     TransferFunction,
     /// `kind = "second-order"`: kappa w0^2 / (s^2 + 2 delta w0 s + w0^2).
     SecondOrder,
+    /// `kind = "markov"`: Markov parameters h_0, h_1, ... (inline or from a file) and dt.
+    Markov,
 }
 
 impl PlantKind {
@@ -124,6 +183,7 @@ impl PlantKind {
             PlantKind::Discrete => "discrete",
             PlantKind::TransferFunction => "transfer-function",
             PlantKind::SecondOrder => "second-order",
+            PlantKind::Markov => "markov",
         }
     }
 }
@@ -304,6 +364,8 @@ impl PlantSpec {
             if let FamilyAxis::Scale { matrix, .. } = axis {
                 let ss = match &mut model {
                     PlantModel::Continuous(ss) | PlantModel::Discrete { ss, .. } => ss,
+                    // Validation gives a Markov plant no scale axes.
+                    PlantModel::Markov(_) => continue,
                 };
                 let m = match matrix {
                     MatrixName::A => &mut ss.a,

@@ -60,6 +60,7 @@ pub(crate) enum PlantKindName {
     Discrete,
     TransferFunction,
     SecondOrder,
+    Markov,
 }
 
 /// One `[[plants]]` entry (all kinds share one flat table; validation checks which keys
@@ -86,6 +87,9 @@ pub(crate) struct RawPlant {
     pub kappa: Option<RawGrid>,
     pub w0: Option<RawGrid>,
     pub delta: Option<RawGrid>,
+    pub markov: Option<Vec<f64>>,
+    pub path: Option<String>,
+    pub inputs: Option<u64>,
     pub x0: Option<Vec<f64>>,
     pub dt: Option<RawGrid>,
     pub horizon: Option<RawGrid>,

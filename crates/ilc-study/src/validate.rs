@@ -11,8 +11,8 @@ use crate::key::{plant_digest, reference_digest, run_digest};
 use crate::law::{GainAxis, GainName, LawKind, LawSpec, CONSTRAINT_VARS};
 use crate::path::FieldPath;
 use crate::plant::{
-    samples_for, second_order, transfer_function, FamilyAxis, Length, Matrix, MatrixName,
-    PlantKind, PlantModel, PlantPoint, PlantSpec, StateSpace,
+    samples_for, second_order, transfer_function, FamilyAxis, Length, MarkovModel, Matrix,
+    MatrixName, PlantKind, PlantModel, PlantPoint, PlantSpec, StateSpace,
 };
 use crate::raw::*;
 use crate::reference::{deg, Reference, Signal, SineTerm};
@@ -171,6 +171,25 @@ pub(crate) fn validate(
     );
 
     cross_check(&mut v, &plants, &references, &laws);
+    if let Some((i, p)) = plants
+        .iter()
+        .enumerate()
+        .find(|(_, (p, _))| p.kind == PlantKind::Markov)
+        .map(|(i, (p, _))| (i, p))
+    {
+        if kernel == Kernel::StateSpace {
+            v.err(
+                &hp.key("kernel"),
+                format!("plants[{i}] (`{}`) is given by its Markov parameters only, so it has no state-space model for the state-space kernel; use \"auto\", \"dense\" or \"fft\"", p.name),
+            );
+        }
+        if perturbation.x0_sigma > 0.0 {
+            v.err(
+                &root.key("perturbation").key("x0_sigma"),
+                format!("plants[{i}] (`{}`) is a markov plant with no state, so an initial-state error does not apply to it; set x0_sigma = 0, or run the markov plant in a study of its own", p.name),
+            );
+        }
+    }
 
     if !v.errs.is_empty() {
         return Err(v.errs);
@@ -435,7 +454,8 @@ fn resolve_plants(
 
 /// The first non-finite matrix entry of a realised family point, as a diagnostic.
 fn overflowing_entry(point: &PlantPoint) -> Option<String> {
-    let ss = point.model.state_space();
+    // Markov parameters were checked finite as they were read.
+    let ss = point.model.state_space()?;
     let names = if matches!(point.model, PlantModel::Discrete { .. }) {
         ["Ad", "Bd", "C", "D"]
     } else {
@@ -480,10 +500,147 @@ fn keys_not_of(p: &RawPlant, own: &[&str]) -> Vec<(&'static str, bool)> {
         ("kappa", p.kappa.is_some()),
         ("w0", p.w0.is_some()),
         ("delta", p.delta.is_some()),
+        ("markov", p.markov.is_some()),
+        ("path", p.path.is_some()),
+        ("inputs", p.inputs.is_some()),
     ]
     .into_iter()
     .filter(|(k, _)| !own.contains(k))
     .collect()
+}
+
+/// The single sampling step a discrete or Markov plant states as its own `dt`.
+fn own_dt(
+    v: &mut V<'_>,
+    p: &RawPlant,
+    pp: &FieldPath,
+    name: &str,
+    a: &str,
+    model: &str,
+) -> Option<f64> {
+    match &p.dt {
+        None => {
+            v.err(
+                pp,
+                format!("missing `dt`: {a} states its own sampling step in seconds"),
+            );
+            None
+        }
+        Some(g) => match v.grid_in(
+            g,
+            &pp.key("dt"),
+            Domain::Positive,
+            format!("plant:{name}:dt"),
+        ) {
+            Some(g) if g.len() == 1 => Some(g.get(0)),
+            Some(_) => {
+                v.err(
+                    &pp.key("dt"),
+                    format!("{model} has one sampling step; give a single number"),
+                );
+                None
+            }
+            None => None,
+        },
+    }
+}
+
+/// The Markov parameters of a `kind = "markov"` plant, stacked (L m x r) with m: inline
+/// `markov = [h_0, h_1, ...]` (SISO) or a `path` to a .csv or .npy file with one row per
+/// sample j and m r columns, column a r + b holding entry (a, b) of h_j (`inputs = r`,
+/// default 1). A CSV time column (`t` or `time`) must read j dt.
+fn markov_blocks(
+    v: &mut V<'_>,
+    p: &RawPlant,
+    pp: &FieldPath,
+    dt: Option<f64>,
+) -> Option<(Matrix, usize)> {
+    let r = match p.inputs {
+        Some(0) => {
+            v.err(&pp.key("inputs"), "inputs must be at least 1");
+            return None;
+        }
+        Some(r) => r as usize,
+        None => 1,
+    };
+    let (columns, at) = match (&p.markov, &p.path) {
+        (Some(_), Some(_)) => {
+            v.err(pp, "give the Markov parameters either inline (`markov`) or from a file (`path`), not both");
+            return None;
+        }
+        (None, None) => {
+            v.err(pp, "missing `markov` or `path`: a markov plant needs its Markov parameters h_0 = D, h_1, ..., inline (markov = [0.0, 0.5, 0.25]) or from a .csv or .npy file (path = \"impulse.csv\")");
+            return None;
+        }
+        (Some(h), None) => {
+            let at = pp.key("markov");
+            if p.inputs.is_some_and(|r| r != 1) {
+                v.err(&pp.key("inputs"), "inline `markov` lists h_0, h_1, ... of a single-input single-output plant; for r inputs give a file (`path`) with m r columns");
+                return None;
+            }
+            let before = v.errs.len();
+            let h = v.finite_list(&at, h);
+            if v.errs.len() != before {
+                return None;
+            }
+            (vec![h], at)
+        }
+        (None, Some(file)) => {
+            let at = pp.key("path");
+            let full: PathBuf = v.base_dir.join(file);
+            let npy = full
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("npy"));
+            let loaded = if npy {
+                crate::data::load_npy(&full, file)
+            } else {
+                crate::data::load_csv(&full, file)
+            };
+            let loaded = match loaded {
+                Ok(l) => l,
+                Err(e) => {
+                    v.err(&at, e);
+                    return None;
+                }
+            };
+            if let (Some(time), Some(dt)) = (&loaded.time, dt) {
+                if let Some((j, t)) = time
+                    .iter()
+                    .enumerate()
+                    .find(|&(j, t)| (t - j as f64 * dt).abs() > 1e-9 * dt.max(t.abs()))
+                {
+                    v.err(&at, format!("{file}: the time column reads {t} at row {j}, but h_{j} is sampled at {j} dt = {} s; the rows must be h_0, h_1, ... at t = 0, dt, 2 dt, ...", j as f64 * dt));
+                    return None;
+                }
+            }
+            if loaded.columns.len() % r != 0 {
+                v.err(&at, format!("{file} has {} column(s), which is not m r for inputs = {r}: give one column per (output, input) pair, output-major", loaded.columns.len()));
+                return None;
+            }
+            (loaded.columns, at)
+        }
+    };
+    let m = columns.len() / r;
+    let len = columns[0].len();
+    if len < 2 {
+        v.err(&at, format!("{len} Markov parameter(s): a trial needs at least 2 samples, so give at least h_0 and h_1"));
+        return None;
+    }
+    if columns.iter().flatten().all(|x| *x == 0.0) {
+        v.err(
+            &at,
+            "every Markov parameter is zero: the input does not reach the output",
+        );
+        return None;
+    }
+    let mut blocks = Matrix::zeros(len * m, r);
+    for (k, col) in columns.iter().enumerate() {
+        let (a, b) = (k / r, k % r);
+        for (j, x) in col.iter().enumerate() {
+            blocks.set(j * m + a, b, crate::grid::normalise_zero(*x));
+        }
+    }
+    Some((blocks, m))
 }
 
 fn resolve_plant(
@@ -496,7 +653,7 @@ fn resolve_plant(
     sp: &FieldPath,
 ) -> Option<ResolvedPlant> {
     let Some(kind) = p.kind else {
-        v.err(pp, "missing `kind`: one of \"continuous\", \"discrete\", \"transfer-function\", \"second-order\"");
+        v.err(pp, "missing `kind`: one of \"continuous\", \"discrete\", \"transfer-function\", \"second-order\", \"markov\"");
         return None;
     };
     let ct = "A, B, C, D";
@@ -520,31 +677,7 @@ fn resolve_plant(
                 "Ad, Bd, C, D, dt",
             );
             let ss = state_space(v, pp, ["Ad", "Bd", "C", "D"], [&p.ad, &p.bd, &p.c, &p.d]);
-            let dt = match &p.dt {
-                None => {
-                    v.err(
-                        pp,
-                        "missing `dt`: a discrete plant states its own sampling step in seconds",
-                    );
-                    None
-                }
-                Some(g) => match v.grid_in(
-                    g,
-                    &pp.key("dt"),
-                    Domain::Positive,
-                    format!("plant:{name}:dt"),
-                ) {
-                    Some(g) if g.len() == 1 => Some(g.get(0)),
-                    Some(_) => {
-                        v.err(
-                            &pp.key("dt"),
-                            "a discrete model has one sampling step; give a single number",
-                        );
-                        None
-                    }
-                    None => None,
-                },
-            };
+            let dt = own_dt(v, &p, pp, &name, "a discrete plant", "a discrete model");
             match (ss, dt) {
                 (Some(ss), Some(dt)) => {
                     (PlantKind::Discrete, Some(PlantModel::Discrete { ss, dt }))
@@ -652,13 +785,40 @@ fn resolve_plant(
                 _ => (PlantKind::SecondOrder, None),
             }
         }
+        PlantKindName::Markov => {
+            v.foreign(
+                pp,
+                &keys_not_of(&p, &["markov", "path", "inputs"]),
+                "a markov plant",
+                "markov (h_0, h_1, ... of a single-input single-output plant) or path (a .csv or .npy file) with inputs, and dt",
+            );
+            let dt = own_dt(v, &p, pp, &name, "a markov plant", "a markov plant");
+            match (markov_blocks(v, &p, pp, dt), dt) {
+                (Some((blocks, outputs)), Some(dt)) => (
+                    PlantKind::Markov,
+                    Some(PlantModel::Markov(MarkovModel {
+                        blocks: Arc::new(blocks),
+                        outputs,
+                        dt,
+                    })),
+                ),
+                _ => (PlantKind::Markov, None),
+            }
+        }
     };
     if kind != PlantKind::Discrete && kind != PlantKind::Continuous {
         // only the keys that make sense for realised plants
     }
 
     // scales
-    if let Some(scale) = p.scale {
+    if kind == PlantKind::Markov {
+        if p.scale.is_some() {
+            v.err(&pp.key("scale"), "a markov plant has no A, B, C, D to scale; give each scaled impulse response as its own plant");
+        }
+        if p.x0.is_some() {
+            v.err(&pp.key("x0"), "a markov plant has no state, so no initial state x0: its trials start from rest (y = G u); remove x0");
+        }
+    } else if let Some(scale) = p.scale {
         let (list, is_list) = scale.into_vec();
         let mut seen = HashSet::new();
         for (j, s) in list.into_iter().enumerate() {
@@ -722,8 +882,7 @@ fn resolve_plant(
                         ),
                     );
                 }
-                if let Some(base) = &base {
-                    let ss = base.state_space();
+                if let Some(ss) = base.as_ref().and_then(PlantModel::state_space) {
                     let mat = [&ss.a, &ss.b, &ss.c, &ss.d][m as usize];
                     if mat.data.iter().all(|x| *x == 0.0) && g.len() > 1 {
                         v.err(
@@ -741,10 +900,10 @@ fn resolve_plant(
     }
 
     let base = base?;
-    let ss = base.state_space();
-    let n = ss.states();
+    let n = base.states();
     let x0 = match &p.x0 {
         None => vec![0.0; n],
+        Some(_) if kind == PlantKind::Markov => Vec::new(),
         Some(x) => {
             if x.len() != n {
                 v.err(
@@ -760,8 +919,8 @@ fn resolve_plant(
     };
 
     // sampling
-    let dt = if let PlantModel::Discrete { dt, .. } = &base {
-        Some(Grid::scalar(*dt))
+    let dt = if let Some(dt) = base.own_dt() {
+        Some(Grid::scalar(dt))
     } else {
         match &p.dt {
             Some(g) => v.grid_in(
@@ -877,6 +1036,30 @@ fn resolve_plant(
             "this plant's family and sampling grids have more than 2^64 points",
         );
         return None;
+    }
+    if let PlantModel::Markov(mk) = &spec.base {
+        // The longest trial needs h_0..h_(N-1).
+        let longest = (0..spec.sampling_len().unwrap_or(0).min(CHECK_CAP))
+            .map(|k| spec.sampling(k).n_samples)
+            .max()
+            .unwrap_or(0);
+        if longest > mk.len() {
+            let given = if p.path.is_some() {
+                "the file gives"
+            } else {
+                "`markov` lists"
+            };
+            v.err(
+                &len_path,
+                format!(
+                    "a trial of N = {longest} samples needs the Markov parameters h_0..h_{}, but {given} {}; shorten the trial to at most {} samples ({} s) or give more parameters",
+                    longest - 1,
+                    mk.len(),
+                    mk.len(),
+                    (mk.len() - 1) as f64 * mk.dt
+                ),
+            );
+        }
     }
     Some((spec, SamplingOrigin { length: len_path }))
 }
@@ -1695,7 +1878,7 @@ fn resolve_run(v: &mut V<'_>, r: RawRun, rp: &FieldPath, plants: &[ResolvedPlant
             s.initial_input = InitialInput::Constant(vals[0]);
         } else {
             for (i, (p, _)) in plants.iter().enumerate() {
-                let r = p.base.state_space().inputs();
+                let r = p.base.inputs();
                 if r != vals.len() {
                     v.err(&up, format!("initial_input lists {} values but plants[{i}] (`{}`) has {r} input(s); give one per input, or a single number", vals.len(), p.name));
                     break;
@@ -1869,8 +2052,7 @@ fn cross_check(v: &mut V<'_>, plants: &[ResolvedPlant], refs: &[Reference], laws
         }
     }
     for (i, (p, origin)) in plants.iter().enumerate() {
-        let ss = p.base.state_space();
-        let (m, r) = (ss.outputs(), ss.inputs());
+        let (m, r) = (p.base.outputs(), p.base.inputs());
         if m != r && !laws.is_empty() {
             v.err(
                 &FieldPath::root().key("plants").index(i),

@@ -482,3 +482,113 @@ fn family_parameters_that_overflow_the_realised_model() {
         "kind = \"second-order\"\nkappa = 1\nw0 = [2, 1e200]\ndelta = 0.5"
     )));
 }
+
+/// BASE with its plant given by Markov parameters (`plant` replaces the continuous model).
+fn markov(plant: &str) -> String {
+    replace(
+        "kind = \"continuous\"\nA = [[-2, 3], [0, 1]]\nB = [[1], [0]]\nC = [[2, 0]]\nD = [[1]]",
+        plant,
+    )
+}
+
+#[test]
+fn markov_plant_inline_is_valid_and_stateless() {
+    let text = markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5, 0.25]\nsamples = 3");
+    let s = Study::from_toml(&text, Path::new("m.toml"), Path::new(".")).unwrap();
+    let p = &s.plants[0];
+    assert_eq!(p.kind, ilc_study::PlantKind::Markov);
+    assert_eq!(
+        (p.base.outputs(), p.base.inputs(), p.base.states()),
+        (1, 1, 0)
+    );
+    assert!(p.x0.is_empty() && p.base.state_space().is_none());
+    // Its own dt wins over [sampling] dt; samples = 3 on the plant overrides the horizon.
+    let job = s.jobs().next().unwrap();
+    assert_eq!((job.sampling.dt, job.sampling.n_samples), (0.01, 3));
+}
+
+#[test]
+fn markov_plant_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("h3.csv"), "0.1,0.2,0.3\n0.4,0.5,0.6\n").unwrap();
+    std::fs::write(
+        dir.path().join("ht.csv"),
+        "t,h\n0,1.0\n0.01,0.5\n0.03,0.25\n",
+    )
+    .unwrap();
+    let cases: Vec<(&str, String)> = vec![
+        ("no parameters", markov("kind = \"markov\"\ndt = 0.01")),
+        (
+            "both inline and file",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\npath = \"h.csv\""),
+        ),
+        ("no dt", markov("kind = \"markov\"\nmarkov = [1.0, 0.5]")),
+        (
+            "a grid of dt",
+            markov("kind = \"markov\"\ndt = [0.01, 0.02]\nmarkov = [1.0, 0.5]"),
+        ),
+        (
+            "too few for the horizon (N = 201)",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5, 0.25]"),
+        ),
+        (
+            "one parameter",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0]\nsamples = 2"),
+        ),
+        (
+            "all zero",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [0.0, 0.0]\nsamples = 2"),
+        ),
+        (
+            "not finite",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, nan]\nsamples = 2"),
+        ),
+        (
+            "x0 and scale",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\nsamples = 2\nx0 = [0.0]\nscale = { matrix = \"B\", by = [1, 2] }"),
+        ),
+        (
+            "state-space keys",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\nsamples = 2\nA = [[1]]"),
+        ),
+        (
+            "inline with two inputs",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\nsamples = 2\ninputs = 2"),
+        ),
+        (
+            "zero inputs",
+            markov("kind = \"markov\"\ndt = 0.01\npath = \"h3.csv\"\nsamples = 2\ninputs = 0"),
+        ),
+        (
+            "columns not a multiple of inputs",
+            markov("kind = \"markov\"\ndt = 0.01\npath = \"h3.csv\"\nsamples = 2\ninputs = 2"),
+        ),
+        (
+            "time column off the grid",
+            markov("kind = \"markov\"\ndt = 0.01\npath = \"ht.csv\"\nsamples = 3"),
+        ),
+        (
+            "missing file",
+            markov("kind = \"markov\"\ndt = 0.01\npath = \"nowhere.npy\"\nsamples = 2"),
+        ),
+        (
+            "markov keys on a continuous plant",
+            replace("D = [[1]]", "D = [[1]]\nmarkov = [1.0, 0.5]"),
+        ),
+        (
+            "the state-space kernel",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\nsamples = 2")
+                .replace("name = \"base\"", "name = \"base\"\nkernel = \"state-space\""),
+        ),
+        (
+            "an initial-state error",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\nsamples = 2")
+                + "\n[perturbation]\nseed = 1\nx0_sigma = 0.1\n",
+        ),
+    ];
+    let mut all = String::new();
+    for (what, text) in &cases {
+        all.push_str(&format!("## {what}\n{}\n\n", error_in(text, dir.path())));
+    }
+    insta::assert_snapshot!(all);
+}

@@ -175,7 +175,7 @@ gains.lp1 = 0.5
         (jobs[1].sampling.dt, jobs[1].sampling.n_samples),
         (0.01, 101)
     );
-    let b = &jobs[0].plant.model.state_space().b;
+    let b = &jobs[0].plant.model.state_space().unwrap().b;
     assert!((b.data[1] - 7.0 * 14.14 * 14.14).abs() < 1e-9);
     let y = jobs[0].reference.sample(0.02, 51, 1).unwrap();
     assert!((y[0][25] - (30f64.to_radians() * (std::f64::consts::PI).sin())).abs() < 1e-12);

@@ -640,12 +640,22 @@ impl StateSpaceLanes {
     /// The recursion runs on the plant's [`structural_states`](crate::structural_states) only
     /// (E3: one of its two states), which gives the same finite results to the bit for fewer
     /// operations: the free response of x0 is not part of these recursions (it is in r).
+    ///
+    /// # Panics
+    /// When `op` has no state-space model (built by [`Operator::from_markov`]); use
+    /// [`StateSpaceLanes::try_new`] where that can happen.
     pub fn new(op: &Operator) -> Self {
-        let p = op.plant();
+        Self::try_new(op)
+            .expect("the state-space kernel needs an operator with a state-space model")
+    }
+
+    /// [`StateSpaceLanes::new`], or `None` when `op` has no state-space model.
+    pub fn try_new(op: &Operator) -> Option<Self> {
+        let p = op.plant()?;
         let keep = p.structural_states();
         let inputs: Vec<usize> = (0..p.n_inputs()).collect();
         let outputs: Vec<usize> = (0..p.n_outputs()).collect();
-        Self {
+        Some(Self {
             k: Coefficients {
                 n: keep.len(),
                 m: p.n_outputs(),
@@ -660,7 +670,7 @@ impl StateSpaceLanes {
             isa: Isa::detect(),
             full: Workspace::new(),
             tail: Workspace::new(),
-        }
+        })
     }
 
     /// One pass over the samples for every column: the recursion of the module docs with

@@ -55,7 +55,7 @@ pub(super) fn run(
         lam: op.lead(),
         term: vec![0.0; n * m],
         term_of: None,
-        x0: vec![0.0; op.plant().n_states()],
+        x0: vec![0.0; op.n_states()],
         amax: vec![0.0; n],
     };
     // The blocks of this thread's previous batch, when they fit (a block's buffers are a few
