@@ -113,6 +113,17 @@ fn plan_json_has_jobs_trials_and_operators() {
     let kernels = v["kernel_jobs"].as_object().unwrap();
     let counted: f64 = kernels.values().map(|n| n.as_f64().unwrap()).sum();
     assert_eq!(counted, 6.0, "{kernels:?}");
+    // Both jobs' operators run on the state-space kernel (N = 201, E3 has n = 2): each holds
+    // its Markov parameters and free response, 201 x 3 values, not the dense 3 x 201^2.
+    assert_eq!(kernels.keys().collect::<Vec<_>>(), ["state-space"]);
+    assert_eq!(v["engine_largest_operator_bytes"], 8 * 201 * 3);
+    assert_eq!(v["engine_all_operators_bytes"], 2 * 8 * 201 * 3);
+    assert_eq!(v["largest_operator_bytes"], 8 * 201 * 201 * 3);
+    let (engine, dense) = (
+        v["engine_memory_estimate_bytes"].as_u64().unwrap(),
+        v["memory_estimate_bytes"].as_u64().unwrap(),
+    );
+    assert!(engine > 0 && engine < dense, "{engine} vs {dense}");
 }
 
 #[test]

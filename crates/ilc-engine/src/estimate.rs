@@ -138,6 +138,36 @@ fn operator_work(plant: &PlantPoint, sampling: Sampling) -> f64 {
     OPERATOR_NS + OPERATOR_NS_PER_SAMPLE * sampling.n_samples as f64 * pairs
 }
 
+/// Memory of one plant case on `kernel`, bytes: the operator as the engine builds it for that
+/// kernel (what [`ilc_core::Operator::heap_bytes`] and the operator cache count) and the
+/// kernel instance's own buffers, one per worker thread.
+///
+/// Every operator holds the Markov blocks (N m r) and the free response (N m n). The dense
+/// kernel adds G (N m x N r), [T | -S] (N m x N (r + m)) and the Markov blocks of T and S;
+/// the FFT kernel only the blocks of T and S, and per thread the lags of G, T and S and their
+/// tail spectra (about 4 N complex values per channel pair over the block lengths it uses).
+/// The state-space kernel adds nothing that grows with N beyond a lane block.
+fn case_memory(plant: &PlantPoint, sampling: Sampling, kernel: ilc_core::Kernel) -> (f64, f64) {
+    let n = sampling.n_samples as f64;
+    let (m, r) = (plant.model.outputs() as f64, plant.model.inputs() as f64);
+    let states = plant.model.states() as f64;
+    let base = n * m * r + n * m * states;
+    let blocks = n * m * (r + m);
+    let pairs = m * r + m * r + m * m;
+    let (op, kernel_bytes) = match kernel {
+        ilc_core::Kernel::DenseLifted => (
+            base + n * n * m * r + n * n * m * (r + m) + blocks,
+            8.0 * ilc_core::kernel::DENSE_BLOCK as f64 * n * (r + m),
+        ),
+        ilc_core::Kernel::StateSpace => (base, 0.0),
+        ilc_core::Kernel::Fft => (
+            base + blocks,
+            8.0 * n * pairs + 64.0 * n * pairs + 32.0 * n * (r + m),
+        ),
+    };
+    (8.0 * op, kernel_bytes)
+}
+
 /// A plan's estimated work: what `ilc-sweep plan` prints as the expected run time.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanEstimate {
@@ -147,6 +177,13 @@ pub struct PlanEstimate {
     /// Jobs per kernel the engine will run them on (kernels without jobs left out), in
     /// [`ilc_core::Kernel`] order: dense, state space, FFT.
     pub jobs_by_kernel: Vec<(ilc_core::Kernel, f64)>,
+    /// Bytes of the largest operator as built for the kernel its plant case runs on (the
+    /// dense kernel's N x N matrices only where it is the one picked).
+    pub largest_operator_bytes: f64,
+    /// Bytes of every distinct operator together, each as built for its kernel.
+    pub all_operators_bytes: f64,
+    /// Bytes of the largest kernel instance's own buffers (one per worker thread).
+    pub largest_kernel_bytes: f64,
 }
 
 impl PlanEstimate {
@@ -154,6 +191,13 @@ impl PlanEstimate {
     /// evenly.
     pub fn seconds(&self, threads: usize) -> f64 {
         (STARTUP_NS + self.work_ns / threads.max(1) as f64) / 1e9
+    }
+
+    /// Peak bytes if each of `threads` workers holds the largest operator, its kernel's
+    /// buffers and one job workspace of `job_workspace_bytes`.
+    pub fn memory_bytes(&self, threads: usize, job_workspace_bytes: f64) -> f64 {
+        threads.max(1) as f64
+            * (self.largest_operator_bytes + self.largest_kernel_bytes + job_workspace_bytes)
     }
 }
 
@@ -167,6 +211,7 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
     ];
     let mut jobs = [0.0_f64; 3];
     let (mut work_ns, mut operator_ns) = (0.0, 0.0);
+    let (mut largest_op, mut all_ops, mut largest_kernel) = (0.0_f64, 0.0_f64, 0.0_f64);
     let mut add = |(ns, k): (f64, ilc_core::Kernel), count: f64| {
         work_ns += ns * count;
         if let Some(i) = kinds.iter().position(|&x| x == k) {
@@ -197,6 +242,10 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
                         study.kernel,
                         &study.output,
                     );
+                    let (op_bytes, kernel_bytes) = case_memory(&point, p.sampling(s), w.1);
+                    largest_op = largest_op.max(op_bytes);
+                    largest_kernel = largest_kernel.max(kernel_bytes);
+                    all_ops += family * operators * op_bytes;
                     add(w, family * per_case);
                     operator_ns += family * operators * operator_work(&point, p.sampling(s));
                 }
@@ -213,9 +262,6 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
                     job.sampling.dt.to_bits(),
                     job.gains.k2().to_bits(),
                 );
-                if operators.insert(op) {
-                    operator_ns += operator_work(&job.plant, job.sampling);
-                }
                 let w = case_work(
                     &job.plant,
                     job.sampling,
@@ -224,6 +270,13 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
                     study.kernel,
                     &study.output,
                 );
+                if operators.insert(op) {
+                    operator_ns += operator_work(&job.plant, job.sampling);
+                    let (op_bytes, kernel_bytes) = case_memory(&job.plant, job.sampling, w.1);
+                    largest_op = largest_op.max(op_bytes);
+                    largest_kernel = largest_kernel.max(kernel_bytes);
+                    all_ops += op_bytes;
+                }
                 add(w, 1.0);
             }
         }
@@ -235,6 +288,9 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
             .zip(jobs)
             .filter(|&(_, n)| n > 0.0)
             .collect(),
+        largest_operator_bytes: largest_op,
+        all_operators_bytes: all_ops,
+        largest_kernel_bytes: largest_kernel,
     })
 }
 
@@ -365,5 +421,63 @@ gains.ld2 = 0.1
         // Start-up is paid once; the work is shared by the threads.
         let work_s = lanes.seconds(1) - lanes.seconds(2);
         assert!((work_s - lanes.work_ns / 2e9).abs() < 1e-15);
+    }
+
+    /// The operator bytes `plan` prints are what the operators the executor builds for each
+    /// kernel hold once that kernel has run a trial on them (what the operator cache counts),
+    /// for a state-space plant and for a plant given by Markov parameters.
+    #[test]
+    fn operator_memory_is_what_the_built_operators_hold() {
+        use crate::convert;
+        use ilc_core::{run_batch_with_kernel, JobInput, RunSettings as CoreRun};
+        let markov = "[[plants]]\nname = \"h\"\nkind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5, 0.25, 0.125, 0.0625]\nsamples = 5";
+        for (kernel, plant) in [
+            ("auto", ""),
+            ("dense", ""),
+            ("fft", ""),
+            ("dense", markov),
+            ("fft", markov),
+        ] {
+            let mut s = study(&format!("kernel = \"{kernel}\""), plant);
+            if !plant.is_empty() {
+                s.plants.remove(0);
+            }
+            let est = plan_estimate(&s, None).unwrap();
+            let job = s.jobs().next().unwrap();
+            let (m, r) = (job.plant.model.outputs(), job.plant.model.inputs());
+            let law = convert::normalised_law(&job, m, r).unwrap();
+            let core = convert::core_plant(&job).unwrap();
+            let chosen = est.jobs_by_kernel[0].0;
+            let op = core
+                .operator(
+                    job.sampling.n_samples,
+                    convert::lead(&job),
+                    &law.k2,
+                    chosen.needs_dense(),
+                )
+                .unwrap();
+            let yd = faer::Mat::<f64>::zeros(job.sampling.n_samples, m);
+            let settings = CoreRun {
+                max_trials: 2,
+                ..CoreRun::default()
+            };
+            let input = JobInput {
+                reference: yd.as_ref(),
+                initial_input: None,
+                x0: None,
+                law: &law,
+                settings: &settings,
+                seed: 1,
+            };
+            let mut k = chosen.instantiate(&op);
+            run_batch_with_kernel(&op, &[input], k.as_mut(), faer::Par::Seq);
+            assert_eq!(
+                est.largest_operator_bytes,
+                op.heap_bytes() as f64,
+                "{kernel} {plant}: {chosen:?}"
+            );
+            assert_eq!(est.all_operators_bytes, op.heap_bytes() as f64);
+            assert_eq!(op.dense_built(), chosen.needs_dense());
+        }
     }
 }

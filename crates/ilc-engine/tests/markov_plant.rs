@@ -268,3 +268,37 @@ fn a_two_by_two_markov_file_reads_output_major() {
     let gap = curve_gap(&run(&study("fft", markov), dir.path()), &lanes);
     assert!(gap <= 1e-9, "{gap:e}");
 }
+
+#[test]
+fn a_long_measured_response_runs_on_the_fft_kernel() {
+    // N = 20,001 (a 10 s trial at 2 kHz) from a file of E3's Markov parameters: `auto` must
+    // choose the FFT convolution (no state-space model, and the dense operator would be
+    // 20,001^2 x 8 B x 3 = 9.6 GB), and agree with the state-space recursion on E3 itself.
+    let n = 20_001;
+    let plant = ContinuousPlant::from_rows(
+        &[vec![-2.0, 3.0], vec![0.0, 1.0]],
+        &[vec![1.0], vec![0.0]],
+        &[vec![2.0, 0.0]],
+        &[vec![1.0]],
+    )
+    .unwrap()
+    .zoh(5e-4)
+    .unwrap();
+    let h = markov_parameters(&plant, n);
+    let hv: Vec<f64> = (0..n).map(|i| h[(i, 0)]).collect();
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("long.npy"), npy_of(&hv)).unwrap();
+    let text = |kernel: &str, plant: &str| {
+        study(kernel, plant)
+            .replace("dt = 0.01\nsamples = 101", "dt = 5e-4\nsamples = 20001")
+            .replace("max_trials = 15", "max_trials = 4")
+    };
+    let mk = run(
+        &text("auto", "kind = \"markov\"\ndt = 5e-4\npath = \"long.npy\""),
+        dir.path(),
+    );
+    assert!(mk.iter().all(|o| o.kernel == "fft"), "{:?}", mk[0].kernel);
+    let lanes = run(&text("state-space", E3_CONTINUOUS), dir.path());
+    let gap = curve_gap(&mk, &lanes);
+    assert!(gap <= 1e-9, "{gap:e}");
+}

@@ -39,6 +39,14 @@ struct Report<'a> {
     engine_estimate_seconds: f64,
     /// Jobs per kernel the engine will run them on.
     kernel_jobs: std::collections::BTreeMap<&'static str, f64>,
+    /// Peak memory on `basis.threads` threads with the kernels the engine picks (each thread
+    /// holding the largest operator as built for its kernel, the kernel's buffers and a job
+    /// workspace). `memory_estimate_bytes` is the same on the dense lifted kernel throughout.
+    engine_memory_estimate_bytes: u64,
+    /// The largest operator as built for the kernel the engine picks.
+    engine_largest_operator_bytes: u64,
+    /// Every distinct operator together, each as built for its kernel.
+    engine_all_operators_bytes: u64,
 }
 
 /// Prints the plan summary.
@@ -73,6 +81,11 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
                 .iter()
                 .map(|&(k, n)| (k.name(), n))
                 .collect(),
+            engine_memory_estimate_bytes: estimate
+                .memory_bytes(threads, summary.job_workspace_bytes as f64)
+                as u64,
+            engine_largest_operator_bytes: estimate.largest_operator_bytes as u64,
+            engine_all_operators_bytes: estimate.all_operators_bytes as u64,
         };
         println!(
             "{}",
@@ -140,13 +153,18 @@ fn text(s: &PlanSummary, e: &PlanEstimate) -> String {
         if s.operators_exact { "" } else { "<= " },
         s.operators
     ));
+    let kernel_buffers = if e.largest_kernel_bytes >= 1024.0 {
+        format!(" + {} kernel buffers", bytes(e.largest_kernel_bytes as u64))
+    } else {
+        String::new()
+    };
     o.push_str(&format!(
-        "  memory          {}  ({} thread(s) x ({} largest operator + {} job workspace); all operators together {})\n",
-        bytes(s.memory_estimate_bytes),
+        "  memory          {}  ({} thread(s) x ({} largest operator{kernel_buffers} + {} job workspace), on the kernels below; all operators together {})\n",
+        bytes(e.memory_bytes(s.basis.threads, s.job_workspace_bytes as f64) as u64),
         s.basis.threads,
-        bytes(s.largest_operator_bytes),
+        bytes(e.largest_operator_bytes as u64),
         bytes(s.job_workspace_bytes),
-        bytes(s.all_operators_bytes)
+        bytes(e.all_operators_bytes.min(u64::MAX as f64) as u64)
     ));
     let kernels: Vec<String> = e
         .jobs_by_kernel
@@ -160,11 +178,12 @@ fn text(s: &PlanSummary, e: &PlanEstimate) -> String {
         if kernels.is_empty() { "no jobs".to_string() } else { kernels.join(", ") }
     ));
     o.push_str(&format!(
-        "  dense flops     <= {}  ({:.3e} flops at {} GFLOP/s x {} thread(s): the arithmetic alone on the dense lifted kernel, every job running all trials)\n",
+        "  dense flops     <= {}  ({:.3e} flops at {} GFLOP/s x {} thread(s): the arithmetic alone on the dense lifted kernel, every job running all trials; its memory {})\n",
         duration(s.runtime_estimate_seconds),
         s.flops_estimate,
         s.basis.gflops_per_thread,
-        s.basis.threads
+        s.basis.threads,
+        bytes(s.memory_estimate_bytes)
     ));
     o
 }
