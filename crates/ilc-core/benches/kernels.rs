@@ -167,5 +167,29 @@ fn runner(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench, two_threads, runner);
+/// Building the operator the FFT kernel runs on, as the engine does for a plant given by its
+/// Markov parameters: [`Operator::from_markov`] and the Markov blocks of T and S (block forward
+/// substitution, O(N^2) with K2 != 0), E3 with K2 = 0.1. The longest horizons of a study pay
+/// this once per (plant, N, K2).
+fn operator_build(c: &mut Criterion) {
+    let mut group = c.benchmark_group("operator_build");
+    group
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_millis(1500))
+        .sample_size(10);
+    let k2 = Mat::from_fn(1, 1, |_, _| 0.1);
+    for n in [1000usize, 4000, 16000] {
+        let h = markov_parameters(&e3(n), n);
+        let dt = 2.0 / (n - 1) as f64;
+        group.bench_function(BenchmarkId::new("markov-t-s-blocks", n), |b| {
+            b.iter(|| {
+                let op = Operator::from_markov(h.as_ref(), 1, dt, n, Lead::Auto, &k2).unwrap();
+                op.t_blocks()[(n - 1, 0)]
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench, two_threads, runner, operator_build);
 criterion_main!(benches);

@@ -39,6 +39,9 @@
 //! - **Kernels** ([`Kernel`]): dense lifted GEMM (the reference), state-space recursion in SIMD
 //!   lanes (no N x N matrix; use [`Operator::new_structured`]) and FFT causal convolution;
 //!   [`choose_kernel`] is the cost model. They agree to rounding (1e-9 relative, property-tested).
+//! - **Markov parameters only** ([`Operator::from_markov`]): a plant known by its impulse
+//!   response (no state, no free response) runs on the dense and FFT kernels, with the same
+//!   bounds as any plant with those Markov blocks.
 //!
 //! ```
 //! use ilc_core::*;

@@ -438,6 +438,10 @@ pub(crate) fn prepare_markov(
 ///
 /// With M_0 = I + D K2 and M_j = h_j K2 (j >= 1), (I + G K2) X = Y for block Toeplitz
 /// X, Y reduces to x_j = M_0^-1 (y_j - sum_{i=1}^{j} M_i x_{j-i}); Y = G gives T, Y = I gives S.
+///
+/// O(N^2) in the horizon: the sums are dot products of contiguous sequences (M_i per entry
+/// pair, x_j per entry stored in reverse so that x_{j-i} runs forward with i), summed by
+/// [`dot`] in a fixed order, so the blocks are the same on every machine.
 fn closed_loop_blocks(
     markov: MatRef<'_, f64>,
     m: usize,
@@ -447,48 +451,69 @@ fn closed_loop_blocks(
 ) -> (Mat<f64>, Mat<f64>) {
     let n = markov.nrows() / m;
     let w = r + m;
-    // mk[j] = h_j K2 (m x m), stacked.
-    let mk = mul(markov, k2);
+    // mk[a m + b][i] = entry (a, b) of h_i K2.
+    let mkm = mul(markov, k2);
     let k2_zero = (0..k2.ncols()).all(|j| (0..k2.nrows()).all(|i| k2[(i, j)] == 0.0));
-    // x stacked: block j is m x (r + m) = [t_j | s_j].
-    let mut x = Mat::<f64>::zeros(n * m, w);
-    let mut acc = Mat::<f64>::zeros(m, w);
+    let mk: Vec<Vec<f64>> = (0..m * m)
+        .map(|ab| (0..n).map(|i| mkm[(i * m + ab / m, ab % m)]).collect())
+        .collect();
+    // xr[b w + c][n - 1 - j] = entry (b, c) of x_j = [t_j | s_j].
+    let mut xr: Vec<Vec<f64>> = vec![vec![0.0; n]; m * w];
+    let mut acc = vec![0.0; m * w];
     for j in 0..n {
         for a in 0..m {
             for c in 0..r {
-                acc[(a, c)] = markov[(j * m + a, c)];
+                acc[a * w + c] = markov[(j * m + a, c)];
             }
             for c in 0..m {
-                acc[(a, r + c)] = if j == 0 && a == c { 1.0 } else { 0.0 };
+                acc[a * w + r + c] = if j == 0 && a == c { 1.0 } else { 0.0 };
             }
         }
-        if !k2_zero {
-            for i in 1..=j {
-                let mi = i * m;
-                let xj = (j - i) * m;
-                for a in 0..m {
+        if !k2_zero && j > 0 {
+            // sum_{i=1}^{j} M_i x_{j-i}: M_i for i in 1..=j against x_{j-1}, ..., x_0,
+            // which sit at xr[n - j .. n].
+            for a in 0..m {
+                for c in 0..w {
+                    let mut sum = 0.0;
                     for b in 0..m {
-                        let coef = mk[(mi + a, b)];
-                        if coef != 0.0 {
-                            for c in 0..w {
-                                acc[(a, c)] -= coef * x[(xj + b, c)];
-                            }
-                        }
+                        sum += dot(&mk[a * m + b][1..=j], &xr[b * w + c][n - j..]);
                     }
+                    acc[a * w + c] -= sum;
                 }
             }
         }
         for a in 0..m {
             for c in 0..w {
-                let mut s = 0.0;
+                let mut v = 0.0;
                 for b in 0..m {
-                    s += m0_inv[(a, b)] * acc[(b, c)];
+                    v += m0_inv[(a, b)] * acc[b * w + c];
                 }
-                x[(j * m + a, c)] = s;
+                xr[a * w + c][n - 1 - j] = v;
             }
         }
     }
-    let t = x.as_ref().subcols(0, r).to_owned();
-    let s = x.as_ref().subcols(r, m).to_owned();
+    let t = Mat::from_fn(n * m, r, |i, c| xr[(i % m) * w + c][n - 1 - i / m]);
+    let s = Mat::from_fn(n * m, m, |i, c| xr[(i % m) * w + r + c][n - 1 - i / m]);
     (t, s)
+}
+
+/// The dot product of two equally long slices in a fixed order (eight partial sums over
+/// chunks of eight, combined pairwise, then the remainder), which the compiler can vectorise
+/// without reassociating: the same bits on every machine.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    debug_assert_eq!(a.len(), b.len());
+    let mut part = [0.0_f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            part[k] += x[k] * y[k];
+        }
+    }
+    let mut sum =
+        ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
+    for (x, y) in ra.iter().zip(rb) {
+        sum += x * y;
+    }
+    sum
 }

@@ -42,6 +42,10 @@ pub const SIGNAL_ROW_NS: f64 = 150.0;
 pub const OPERATOR_NS: f64 = 6_000.0;
 /// See [`OPERATOR_NS`].
 pub const OPERATOR_NS_PER_SAMPLE: f64 = 250.0;
+/// The Markov blocks of T and S by block forward substitution: ns per multiply-add of the
+/// O(N^2) sums (criterion `operator_build/markov-t-s-blocks`: 0.32 ms, 4.9 ms and 77 ms at
+/// N = 1000, 4000, 16000 for SISO, about 0.3 ns per term).
+pub const BLOCKS_NS_PER_TERM: f64 = 0.3;
 /// A run's fixed cost (process start, the results folder's lock, manifest and fsyncs), ns.
 pub const STARTUP_NS: f64 = 15e6;
 
@@ -132,10 +136,20 @@ fn case_work(
     (trials * per_trial + rows + JOB_OVERHEAD_NS, chosen)
 }
 
-/// Building one operator of this plant and sampling, ns (see [`OPERATOR_NS`]).
-fn operator_work(plant: &PlantPoint, sampling: Sampling) -> f64 {
-    let pairs = (plant.model.outputs() * plant.model.inputs()) as f64;
-    OPERATOR_NS + OPERATOR_NS_PER_SAMPLE * sampling.n_samples as f64 * pairs
+/// Building one operator of this plant and sampling for `kernel`, ns (see [`OPERATOR_NS`]);
+/// the dense and FFT kernels also need the Markov blocks of T and S ([`BLOCKS_NS_PER_TERM`]).
+fn operator_work(plant: &PlantPoint, sampling: Sampling, kernel: ilc_core::Kernel) -> f64 {
+    let (m, r) = (plant.model.outputs() as f64, plant.model.inputs() as f64);
+    let n = sampling.n_samples as f64;
+    let blocks = match kernel {
+        ilc_core::Kernel::StateSpace => 0.0,
+        // sum_{j < N} j terms of m x m times m x (r + m) (an upper estimate: with K2 = 0 the
+        // substitution is skipped).
+        ilc_core::Kernel::DenseLifted | ilc_core::Kernel::Fft => {
+            BLOCKS_NS_PER_TERM * n * n / 2.0 * m * m * (r + m)
+        }
+    };
+    OPERATOR_NS + OPERATOR_NS_PER_SAMPLE * n * m * r + blocks
 }
 
 /// Memory of one plant case on `kernel`, bytes: the operator as the engine builds it for that
@@ -247,7 +261,7 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
                     largest_kernel = largest_kernel.max(kernel_bytes);
                     all_ops += family * operators * op_bytes;
                     add(w, family * per_case);
-                    operator_ns += family * operators * operator_work(&point, p.sampling(s));
+                    operator_ns += family * operators * operator_work(&point, p.sampling(s), w.1);
                 }
             }
         }
@@ -271,7 +285,7 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
                     &study.output,
                 );
                 if operators.insert(op) {
-                    operator_ns += operator_work(&job.plant, job.sampling);
+                    operator_ns += operator_work(&job.plant, job.sampling, w.1);
                     let (op_bytes, kernel_bytes) = case_memory(&job.plant, job.sampling, w.1);
                     largest_op = largest_op.max(op_bytes);
                     largest_kernel = largest_kernel.max(kernel_bytes);
@@ -364,8 +378,9 @@ gains.ld2 = 0.1
             // One operator per distinct K2 = Lp2 + Ld2 (the plant and sampling are fixed).
             let operators = s.summary(None, Default::default()).unwrap().operators;
             assert_eq!(operators, if lp2 == "0.2" { 1 } else { 4 });
-            let expected =
-                by_job + operators as f64 * operator_work(&jobs[0].plant, jobs[0].sampling);
+            let expected = by_job
+                + operators as f64
+                    * operator_work(&jobs[0].plant, jobs[0].sampling, whole.jobs_by_kernel[0].0);
             assert!(
                 close(whole.work_ns, expected),
                 "{extra}: {} vs {expected}",

@@ -1,5 +1,5 @@
-//! Resolved plants: state-space matrices as plain row-major data, plus the axes of a
-//! parameterised family. No numerics beyond realising a transfer function or the built-in
+//! Resolved plants: state-space matrices (or, for a plant known by its impulse response, its
+//! Markov parameters) as plain row-major data, plus the axes of a parameterised family. No numerics beyond realising a transfer function or the built-in
 //! second-order model; discretisation and everything after it belong to ilc-core.
 
 use std::sync::Arc;
