@@ -993,6 +993,72 @@ fn a_changed_study_does_not_resume_into_an_existing_folder() {
     assert_tables_eq(&read_tables(&out), &before, "after the refused run");
 }
 
+/// A study whose text is unchanged but whose data file (a CSV reference, a Markov plant's
+/// impulse response) was edited must not resume into the folder: the new data gives new job
+/// keys, and the folder would hold the old and the new results side by side.
+#[test]
+fn an_edited_data_file_does_not_resume_into_an_existing_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let study = tmp.path().join("data.toml");
+    std::fs::write(
+        &study,
+        r#"[study]
+name = "data"
+[sampling]
+dt = 0.05
+samples = 5
+[[plants]]
+name = "measured"
+kind = "markov"
+dt = 0.05
+path = "h.csv"
+[[references]]
+name = "recorded"
+kind = "csv"
+path = "yd.csv"
+[[laws]]
+law = "p-type"
+gains.lp1 = [0.5, 0.8]
+[run]
+max_trials = 4
+"#,
+    )
+    .unwrap();
+    let (h, yd) = (tmp.path().join("h.csv"), tmp.path().join("yd.csv"));
+    std::fs::write(&h, "0.5\n0.25\n0.125\n0.0625\n0.03125\n").unwrap();
+    std::fs::write(&yd, "t,y\n0,0\n0.05,0.1\n0.1,0.2\n0.15,0.3\n0.2,0.4\n").unwrap();
+    let out = tmp.path().join("res");
+    run_ok(&study, &out, &[]);
+    let before = read_tables(&out);
+    assert_eq!(before.jobs.len(), 2);
+    // Unchanged text and data: resumes, nothing left to run.
+    run_ok(&study, &out, &[]);
+    assert_tables_eq(&read_tables(&out), &before, "after the resumed run");
+    for (file, edited) in [
+        (&h, "0.5\n0.25\n0.125\n0.0625\n0.04\n"),
+        (&yd, "t,y\n0,0\n0.05,0.1\n0.1,0.2\n0.15,0.3\n0.2,0.5\n"),
+    ] {
+        let original = std::fs::read_to_string(file).unwrap();
+        std::fs::write(file, edited).unwrap();
+        let r = run(&study, &out, &[]);
+        assert_eq!(r.code, 2, "{}", r.stderr);
+        assert!(
+            r.stderr.contains("different study") && r.stderr.contains("data files"),
+            "{}",
+            r.stderr
+        );
+        assert_tables_eq(&read_tables(&out), &before, "after the refused run");
+        std::fs::write(file, original).unwrap();
+    }
+    // With the original data back it resumes again; --fresh after an edit starts over.
+    run_ok(&study, &out, &[]);
+    std::fs::write(&h, "0.5\n0.25\n0.125\n0.0625\n0.04\n").unwrap();
+    run_ok(&study, &out, &["--fresh"]);
+    let after = read_tables(&out);
+    assert_eq!(after.jobs.len(), 2);
+    assert!(after.jobs.keys().all(|k| !before.jobs.contains_key(k)));
+}
+
 #[test]
 fn bad_flags_and_studies_exit_2_with_a_message_and_write_nothing() {
     let tmp = tempfile::tempdir().unwrap();

@@ -63,9 +63,11 @@ pub enum StoreError {
         /// The folder.
         dir: PathBuf,
     },
-    /// The folder holds results of a different study (different canonical text hash).
+    /// The folder holds results of a different study (a different hash of the study text and
+    /// the data files it reads).
     #[error(
-        "{} holds results of a different study (study hash {existing}, this study is {requested}); \
+        "{} holds results of a different study (study hash {existing}, this study is {requested}; \
+         the hash covers the study text and the contents of the data files it reads); \
          re-run with --fresh to discard those results, or choose another --out folder",
         dir.display()
     )]

@@ -93,6 +93,37 @@ impl Study {
         })
     }
 
+    /// The hash a results folder records for this study (32 hex digits), given the text the
+    /// study was read from: of the text alone when the study reads no data, else of the text and
+    /// the contents of every data file it reads (CSV/.npy references and Markov parameters), so a
+    /// folder does not resume under the same text after a data file was edited (the new data
+    /// would give new job keys, and the folder would hold the old and new results side by side).
+    pub fn results_hash(&self, text: &str) -> String {
+        let data: Vec<Digest> = self
+            .references
+            .iter()
+            .zip(&self.reference_digests)
+            .filter(|(r, _)| matches!(r.signal, crate::reference::Signal::Data { .. }))
+            .map(|(_, d)| *d)
+            .chain(
+                self.plants
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, p)| p.kind == crate::plant::PlantKind::Markov)
+                    .map(|(i, p)| crate::key::plant_digest(&p.point(i, 0))),
+            )
+            .collect();
+        let mut h = blake3::Hasher::new();
+        h.update(text.as_bytes());
+        if !data.is_empty() {
+            h.update(b"\0ilc-sweep data files\0");
+            for d in &data {
+                h.update(d);
+            }
+        }
+        h.finalize().to_hex()[..32].to_string()
+    }
+
     /// Number of jobs: plant cases x references x gain points x replicates.
     ///
     /// O(number of axes) when no law has constraints. A law with constraints is counted by

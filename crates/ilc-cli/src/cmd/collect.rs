@@ -51,16 +51,21 @@ fn load_study(opts: &SbatchOptions, reader: Option<&ResultsReader>) -> anyhow::R
     let text = std::fs::read_to_string(&opts.study).ok();
     if let Some(r) = reader {
         let m = r.manifest();
-        let same = text
-            .as_ref()
-            .is_some_and(|t| blake3::hash(t.as_bytes()).to_hex()[..32] == m.study_hash);
-        if !same {
-            eprintln!(
-                "note: {} is missing or changed since the run; using the study text recorded in the results",
-                opts.study.display()
-            );
-            return Ok(Study::from_toml(&m.study_text, &opts.study, base)?);
-        }
+        let current = text.as_ref().and_then(|t| {
+            Study::from_toml(t, &opts.study, base)
+                .ok()
+                .filter(|s| s.results_hash(t) == m.study_hash)
+        });
+        return match current {
+            Some(s) => Ok(s),
+            None => {
+                eprintln!(
+                    "note: {} (or a data file it reads) is missing or changed since the run; using the study text recorded in the results",
+                    opts.study.display()
+                );
+                Ok(Study::from_toml(&m.study_text, &opts.study, base)?)
+            }
+        };
     }
     match text {
         Some(t) => Ok(Study::from_toml(&t, &opts.study, base)?),

@@ -123,7 +123,7 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
     let layout = signal_layout(&study);
     let spec = ResultsSpec {
         study_text: text.clone(),
-        study_hash: blake3::hash(text.as_bytes()).to_hex()[..32].to_string(),
+        study_hash: study.results_hash(&text),
         tool_version: env!("CARGO_PKG_VERSION").to_string(),
         norms: NormSet::new(names).context("recorded norms")?,
         signals: layout,
