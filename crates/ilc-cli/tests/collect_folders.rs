@@ -610,3 +610,54 @@ fn collect_and_status_of_a_missing_path_or_a_file_are_bad_input() {
     }
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
 }
+
+/// `status` after a data file the study reads was edited: the folder's jobs are those of the old
+/// data, and `status` says so instead of silently listing the new data's jobs as missing.
+#[test]
+fn status_warns_when_a_data_file_changed_since_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().canonicalize().unwrap();
+    let study = root.join("study.toml");
+    std::fs::write(
+        &study,
+        "[study]\nname = \"data\"\n[sampling]\ndt = 0.05\nsamples = 5\n[[plants]]\nname = \"m\"\n\
+         kind = \"markov\"\ndt = 0.05\npath = \"h.csv\"\n[[references]]\nname = \"s\"\nkind = \"sine\"\n\
+         amplitude = 1\nfrequency = \"5 rad/s\"\n[[laws]]\nlaw = \"p-type\"\ngains.lp1 = [0.5, 0.8]\n\
+         [run]\nmax_trials = 4\n",
+    )
+    .unwrap();
+    let h = root.join("h.csv");
+    std::fs::write(&h, "0.5\n0.25\n0.125\n0.0625\n0.03125\n").unwrap();
+    let dir = root.join("results");
+    let o = ilc(&[
+        "slurm".as_ref(),
+        study.as_os_str(),
+        "--shards".as_ref(),
+        "1".as_ref(),
+        "--out".as_ref(),
+        dir.as_os_str(),
+    ]);
+    assert_eq!(o.code, 0, "{}{}", o.stdout, o.stderr);
+    let o = ilc(&[
+        "run".as_ref(),
+        study.as_os_str(),
+        "--shard".as_ref(),
+        "0/1".as_ref(),
+        "--out".as_ref(),
+        dir.as_os_str(),
+        "--progress".as_ref(),
+        "none".as_ref(),
+    ]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    let before = ilc(&["status".as_ref(), dir.as_os_str()]);
+    assert_eq!(before.code, 0, "{}{}", before.stdout, before.stderr);
+    assert!(!before.stderr.contains("changed"), "{}", before.stderr);
+    std::fs::write(&h, "0.5\n0.25\n0.125\n0.0625\n0.04\n").unwrap();
+    let after = ilc(&["status".as_ref(), dir.as_os_str()]);
+    assert!(
+        after.stderr.contains("data files the study reads")
+            && after.stderr.contains("changed since the run"),
+        "{}",
+        after.stderr
+    );
+}

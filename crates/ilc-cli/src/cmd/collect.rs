@@ -63,7 +63,14 @@ fn load_study(opts: &SbatchOptions, reader: Option<&ResultsReader>) -> anyhow::R
                     "note: {} (or a data file it reads) is missing or changed since the run; using the study text recorded in the results",
                     opts.study.display()
                 );
-                Ok(Study::from_toml(&m.study_text, &opts.study, base)?)
+                let recorded = Study::from_toml(&m.study_text, &opts.study, base)?;
+                if recorded.results_hash(&m.study_text) != m.study_hash {
+                    eprintln!(
+                        "warning: the data files the study reads (next to {}) changed since the run; the jobs listed as missing are those of the current data",
+                        opts.study.display()
+                    );
+                }
+                Ok(recorded)
             }
         };
     }
