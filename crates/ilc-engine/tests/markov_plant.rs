@@ -90,7 +90,7 @@ fn run(text: &str, dir: &Path) -> Vec<JobOutcome> {
     )
     .expect("run");
     out.sort_by_key(|(i, _)| *i);
-    assert_eq!(out.len(), 12);
+    assert_eq!(out.len() as u64, study.job_count().unwrap());
     out.into_iter().map(|(_, o)| o).collect()
 }
 
@@ -301,4 +301,37 @@ fn a_long_measured_response_runs_on_the_fft_kernel() {
     let lanes = run(&text("state-space", E3_CONTINUOUS), dir.path());
     let gap = curve_gap(&mk, &lanes);
     assert!(gap <= 1e-9, "{gap:e}");
+}
+
+#[test]
+fn a_scaled_markov_plant_is_its_scaled_parameters() {
+    // scale = { matrix = "H", by = [0.5, 2.0] } gives the jobs of the parameters multiplied by
+    // each factor, bit for bit, family point by family point.
+    let h = markov_parameters(&e3_discrete(), 101);
+    let plant = |f: f64, scale: &str| {
+        let list: Vec<String> = (0..h.nrows())
+            .map(|i| format!("{}", h[(i, 0)] * f))
+            .collect();
+        format!(
+            "kind = \"markov\"\ndt = 0.01\nmarkov = [{}]\n{scale}",
+            list.join(", ")
+        )
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let family = run(
+        &study(
+            "dense",
+            &plant(1.0, "scale = { matrix = \"H\", by = [0.5, 2.0] }"),
+        ),
+        dir.path(),
+    );
+    assert_eq!(family.len(), 24);
+    for (k, f) in [0.5, 2.0].into_iter().enumerate() {
+        let alone = run(&study("dense", &plant(f, "")), dir.path());
+        for (a, b) in family[12 * k..12 * (k + 1)].iter().zip(&alone) {
+            assert_eq!(exact(a), exact(b), "factor {f}");
+        }
+    }
+    // The factor changes the runs (a test that cannot fail would not).
+    assert_ne!(exact(&family[0]), exact(&family[12]));
 }

@@ -199,6 +199,8 @@ pub enum MatrixName {
     C,
     /// D.
     D,
+    /// Every Markov parameter h_0, h_1, ... of a `markov` plant.
+    H,
 }
 
 /// One parameter axis of a plant family.
@@ -362,16 +364,20 @@ impl PlantSpec {
         }
         for (axis, v) in self.axes.iter().zip(&values) {
             if let FamilyAxis::Scale { matrix, .. } = axis {
-                let ss = match &mut model {
-                    PlantModel::Continuous(ss) | PlantModel::Discrete { ss, .. } => ss,
-                    // Validation gives a Markov plant no scale axes.
-                    PlantModel::Markov(_) => continue,
-                };
-                let m = match matrix {
-                    MatrixName::A => &mut ss.a,
-                    MatrixName::B => &mut ss.b,
-                    MatrixName::C => &mut ss.c,
-                    MatrixName::D => &mut ss.d,
+                let m = match (&mut model, matrix) {
+                    (PlantModel::Markov(mk), _) => {
+                        // Validation allows only H on a Markov plant.
+                        mk.blocks = Arc::new(mk.blocks.scaled(*v));
+                        continue;
+                    }
+                    (PlantModel::Continuous(ss) | PlantModel::Discrete { ss, .. }, matrix) => {
+                        match matrix {
+                            MatrixName::A => &mut ss.a,
+                            MatrixName::B => &mut ss.b,
+                            MatrixName::C => &mut ss.c,
+                            MatrixName::D | MatrixName::H => &mut ss.d,
+                        }
+                    }
                 };
                 *m = m.scaled(*v);
             }

@@ -22,6 +22,10 @@ use crate::settings::{
 };
 use crate::study::Study;
 
+/// The matrices a state-space plant's `scale` can name, in the order of their names.
+const STATE_SPACE_MATRICES: [MatrixName; 4] =
+    [MatrixName::A, MatrixName::B, MatrixName::C, MatrixName::D];
+
 /// Enumeration cap for checks that walk a grid (duplicate detection, empty-after-constraints).
 const CHECK_CAP: u64 = 1_000_000;
 
@@ -454,35 +458,33 @@ fn resolve_plants(
 
 /// The first non-finite matrix entry of a realised family point, as a diagnostic.
 fn overflowing_entry(point: &PlantPoint) -> Option<String> {
-    // Markov parameters were checked finite as they were read.
-    let ss = point.model.state_space()?;
-    let names = if matches!(point.model, PlantModel::Discrete { .. }) {
-        ["Ad", "Bd", "C", "D"]
-    } else {
-        ["A", "B", "C", "D"]
+    let (names, matrices): (&[&str], Vec<&Matrix>) = match &point.model {
+        PlantModel::Discrete { ss, .. } => {
+            (&["Ad", "Bd", "C", "D"], vec![&ss.a, &ss.b, &ss.c, &ss.d])
+        }
+        PlantModel::Continuous(ss) => (&["A", "B", "C", "D"], vec![&ss.a, &ss.b, &ss.c, &ss.d]),
+        // Finite as read, but a scale factor can overflow them (row j m + a is h_j's row a).
+        PlantModel::Markov(mk) => (&["H"], vec![&*mk.blocks]),
     };
-    names
-        .iter()
-        .zip([&ss.a, &ss.b, &ss.c, &ss.d])
-        .find_map(|(name, m)| {
-            let (r, c) = (0..m.rows)
-                .flat_map(|r| (0..m.cols).map(move |c| (r, c)))
-                .find(|&(r, c)| !m.get(r, c).is_finite())?;
-            let which = if point.params.is_empty() {
-                "the realised model".to_string()
-            } else {
-                let ps: Vec<String> = point
-                    .params
-                    .iter()
-                    .map(|(k, x)| format!("{k} = {x:?}"))
-                    .collect();
-                format!("the model at {}", ps.join(", "))
-            };
-            Some(format!(
-                "{which} has {name}[{r}][{c}] = {}: the parameters overflow; use smaller values",
-                m.get(r, c)
-            ))
-        })
+    names.iter().zip(matrices).find_map(|(name, m)| {
+        let (r, c) = (0..m.rows)
+            .flat_map(|r| (0..m.cols).map(move |c| (r, c)))
+            .find(|&(r, c)| !m.get(r, c).is_finite())?;
+        let which = if point.params.is_empty() {
+            "the realised model".to_string()
+        } else {
+            let ps: Vec<String> = point
+                .params
+                .iter()
+                .map(|(k, x)| format!("{k} = {x:?}"))
+                .collect();
+            format!("the model at {}", ps.join(", "))
+        };
+        Some(format!(
+            "{which} has {name}[{r}][{c}] = {}: the parameters overflow; use smaller values",
+            m.get(r, c)
+        ))
+    })
 }
 
 /// Every model key of a plant entry with whether it is present, in canonical order, minus the keys
@@ -811,14 +813,10 @@ fn resolve_plant(
     }
 
     // scales
-    if kind == PlantKind::Markov {
-        if p.scale.is_some() {
-            v.err(&pp.key("scale"), "a markov plant has no A, B, C, D to scale; give each scaled impulse response as its own plant");
-        }
-        if p.x0.is_some() {
-            v.err(&pp.key("x0"), "a markov plant has no state, so no initial state x0: its trials start from rest (y = G u); remove x0");
-        }
-    } else if let Some(scale) = p.scale {
+    if kind == PlantKind::Markov && p.x0.is_some() {
+        v.err(&pp.key("x0"), "a markov plant has no state, so no initial state x0: its trials start from rest (y = G u); remove x0");
+    }
+    if let Some(scale) = p.scale {
         let (list, is_list) = scale.into_vec();
         let mut seen = HashSet::new();
         for (j, s) in list.into_iter().enumerate() {
@@ -827,10 +825,10 @@ fn resolve_plant(
             } else {
                 pp.key("scale")
             };
-            let names: &[&str] = if kind == PlantKind::Discrete {
-                &["Ad", "Bd", "C", "D"]
-            } else {
-                &["A", "B", "C", "D"]
+            let (names, matrices): (&[&str], &[MatrixName]) = match kind {
+                PlantKind::Discrete => (&["Ad", "Bd", "C", "D"], &STATE_SPACE_MATRICES),
+                PlantKind::Markov => (&["H"], &[MatrixName::H]),
+                _ => (&["A", "B", "C", "D"], &STATE_SPACE_MATRICES),
             };
             let m = match s.matrix.as_deref() {
                 None => {
@@ -844,9 +842,7 @@ fn resolve_plant(
                     None
                 }
                 Some(m) => match names.iter().position(|n| *n == m) {
-                    Some(k) => {
-                        Some([MatrixName::A, MatrixName::B, MatrixName::C, MatrixName::D][k])
-                    }
+                    Some(k) => Some((matrices[k], names[k])),
                     None => {
                         let hint = crate::suggest::did_you_mean(m, names.iter().copied());
                         v.err(
@@ -872,27 +868,29 @@ fn resolve_plant(
                     format!("plant:{name}:scale:{}", s.matrix.as_deref().unwrap_or("")),
                 ),
             };
-            if let (Some(m), Some(g)) = (m, g) {
+            if let (Some((m, label)), Some(g)) = (m, g) {
                 if !seen.insert(m) {
                     v.err(
                         &sp_.key("matrix"),
-                        format!(
-                            "{} is scaled twice; combine the factors in one grid",
-                            names[m as usize]
-                        ),
+                        format!("{label} is scaled twice; combine the factors in one grid"),
                     );
                 }
-                if let Some(ss) = base.as_ref().and_then(PlantModel::state_space) {
-                    let mat = [&ss.a, &ss.b, &ss.c, &ss.d][m as usize];
-                    if mat.data.iter().all(|x| *x == 0.0) && g.len() > 1 {
-                        v.err(
-                            &sp_.key("matrix"),
-                            format!(
-                                "{} is all zeros, so scaling it changes nothing",
-                                names[m as usize]
-                            ),
-                        );
-                    }
+                let mat = base
+                    .as_ref()
+                    .and_then(PlantModel::state_space)
+                    .and_then(|ss| match m {
+                        MatrixName::A => Some(&ss.a),
+                        MatrixName::B => Some(&ss.b),
+                        MatrixName::C => Some(&ss.c),
+                        MatrixName::D => Some(&ss.d),
+                        // Markov parameters that are all zero are refused as they are read.
+                        MatrixName::H => None,
+                    });
+                if mat.is_some_and(|mat| mat.data.iter().all(|x| *x == 0.0)) && g.len() > 1 {
+                    v.err(
+                        &sp_.key("matrix"),
+                        format!("{label} is all zeros, so scaling it changes nothing"),
+                    );
                 }
                 axes.push(FamilyAxis::Scale { matrix: m, grid: g });
             }

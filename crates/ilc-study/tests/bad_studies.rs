@@ -548,6 +548,10 @@ fn markov_plant_errors() {
             markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\nsamples = 2\nx0 = [0.0]\nscale = { matrix = \"B\", by = [1, 2] }"),
         ),
         (
+            "a scale that overflows",
+            markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 1e300]\nsamples = 2\nscale = { matrix = \"H\", by = [1, 1e10] }"),
+        ),
+        (
             "state-space keys",
             markov("kind = \"markov\"\ndt = 0.01\nmarkov = [1.0, 0.5]\nsamples = 2\nA = [[1]]"),
         ),
