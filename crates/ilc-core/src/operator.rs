@@ -89,35 +89,17 @@ impl Operator {
         lead: Lead,
         k2: &Mat<f64>,
     ) -> Result<Self, CoreError> {
-        let Prepared {
-            markov,
-            relative_degree,
-            lead,
-            feedthrough,
-            feedthrough_inv,
-            feedthrough_condition,
-        } = prepare(plant, n_samples, lead, k2)?;
+        let prepared = prepare(plant, n_samples, lead, k2)?;
         let free = free_response(plant, n_samples);
-        Ok(Self {
-            plant: Some(plant.clone()),
-            n_outputs: plant.n_outputs(),
-            n_inputs: plant.n_inputs(),
-            dt: plant.dt(),
+        let (m, r, dt) = (plant.n_outputs(), plant.n_inputs(), plant.dt());
+        Ok(Self::assemble(
+            Some(plant.clone()),
+            (m, r, dt),
             n_samples,
-            relative_degree,
-            lead,
-            k2: k2.clone(),
-            markov,
-            g: OnceLock::new(),
+            k2,
             free,
-            closed: OnceLock::new(),
-            blocks: OnceLock::new(),
-            feedthrough,
-            feedthrough_inv,
-            feedthrough_condition,
-            unit_kernel_integral: OnceLock::new(),
-            kappa_k2: OnceLock::new(),
-        })
+            prepared,
+        ))
     }
 
     /// The operators of a plant known only by its Markov parameters h_0 = D, h_1, ... (a
@@ -155,34 +137,47 @@ impl Operator {
             });
         }
         let markov = markov.subrows(0, n_samples * m).to_owned();
-        let Prepared {
-            markov,
-            relative_degree,
-            lead,
-            feedthrough,
-            feedthrough_inv,
-            feedthrough_condition,
-        } = prepare_markov(markov, m, n_samples, lead, k2)?;
-        Ok(Self {
-            plant: None,
-            n_outputs: m,
-            n_inputs: r,
+        let prepared = prepare_markov(markov, m, n_samples, lead, k2)?;
+        let free = Mat::zeros(n_samples * m, 0);
+        Ok(Self::assemble(
+            None,
+            (m, r, dt),
+            n_samples,
+            k2,
+            free,
+            prepared,
+        ))
+    }
+
+    /// The operator from its validated parts; nothing N x N is built yet. `shape` is (m, r, dt).
+    fn assemble(
+        plant: Option<DiscretePlant>,
+        (n_outputs, n_inputs, dt): (usize, usize, f64),
+        n_samples: usize,
+        k2: &Mat<f64>,
+        free: Mat<f64>,
+        p: Prepared,
+    ) -> Self {
+        Self {
+            plant,
+            n_outputs,
+            n_inputs,
             dt,
             n_samples,
-            relative_degree,
-            lead,
+            relative_degree: p.relative_degree,
+            lead: p.lead,
             k2: k2.clone(),
-            markov,
+            markov: p.markov,
             g: OnceLock::new(),
-            free: Mat::zeros(n_samples * m, 0),
+            free,
             closed: OnceLock::new(),
             blocks: OnceLock::new(),
-            feedthrough,
-            feedthrough_inv,
-            feedthrough_condition,
+            feedthrough: p.feedthrough,
+            feedthrough_inv: p.feedthrough_inv,
+            feedthrough_condition: p.feedthrough_condition,
             unit_kernel_integral: OnceLock::new(),
             kappa_k2: OnceLock::new(),
-        })
+        }
     }
 
     /// Builds G and [T | -S] now (what [`Operator::new`] does up front), so that the
@@ -373,10 +368,7 @@ pub(crate) fn prepare(
     lead: Lead,
     k2: &Mat<f64>,
 ) -> Result<Prepared, CoreError> {
-    check_gain_shape(k2, plant.n_inputs(), plant.n_outputs())?;
-    if n_samples == 0 {
-        return Err(CoreError::HorizonTooShort { n_samples, lead: 0 });
-    }
+    // prepare_markov checks K2 and N before the parameters, so errors keep their order.
     let markov = markov_parameters(plant, n_samples);
     prepare_markov(markov, plant.n_outputs(), n_samples, lead, k2)
 }

@@ -375,7 +375,9 @@ impl PlantSpec {
                             MatrixName::A => &mut ss.a,
                             MatrixName::B => &mut ss.b,
                             MatrixName::C => &mut ss.c,
-                            MatrixName::D | MatrixName::H => &mut ss.d,
+                            MatrixName::D => &mut ss.d,
+                            // Validation allows H only on a Markov plant.
+                            MatrixName::H => continue,
                         }
                     }
                 };
