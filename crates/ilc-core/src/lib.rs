@@ -69,6 +69,7 @@
 #![warn(missing_docs)]
 
 mod dense;
+mod dot;
 
 pub mod bounds;
 pub mod error;

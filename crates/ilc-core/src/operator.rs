@@ -433,7 +433,7 @@ pub(crate) fn prepare_markov(
 ///
 /// O(N^2) in the horizon: the sums are dot products of contiguous sequences (M_i per entry
 /// pair, x_j per entry stored in reverse so that x_{j-i} runs forward with i), summed by
-/// [`dot`] in a fixed order, so the blocks are the same on every machine.
+/// [`crate::dot::dot`] in a fixed order, so the blocks are the same on every machine.
 fn closed_loop_blocks(
     markov: MatRef<'_, f64>,
     m: usize,
@@ -468,7 +468,7 @@ fn closed_loop_blocks(
                 for c in 0..w {
                     let mut sum = 0.0;
                     for b in 0..m {
-                        sum += dot(&mk[a * m + b][1..=j], &xr[b * w + c][n - j..]);
+                        sum += crate::dot::dot(&mk[a * m + b][1..=j], &xr[b * w + c][n - j..]);
                     }
                     acc[a * w + c] -= sum;
                 }
@@ -487,25 +487,4 @@ fn closed_loop_blocks(
     let t = Mat::from_fn(n * m, r, |i, c| xr[(i % m) * w + c][n - 1 - i / m]);
     let s = Mat::from_fn(n * m, m, |i, c| xr[(i % m) * w + r + c][n - 1 - i / m]);
     (t, s)
-}
-
-/// The dot product of two equally long slices in a fixed order (eight partial sums over
-/// chunks of eight, combined pairwise, then the remainder), which the compiler can vectorise
-/// without reassociating: the same bits on every machine.
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    debug_assert_eq!(a.len(), b.len());
-    let mut part = [0.0_f64; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            part[k] += x[k] * y[k];
-        }
-    }
-    let mut sum =
-        ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
-    for (x, y) in ra.iter().zip(rb) {
-        sum += x * y;
-    }
-    sum
 }

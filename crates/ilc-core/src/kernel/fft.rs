@@ -85,6 +85,7 @@
 //! kernel.
 
 use super::TrialKernel;
+use crate::dot::dot;
 use crate::operator::Operator;
 use faer::{MatMut, MatRef, Par};
 use realfft::num_complex::Complex;
@@ -135,6 +136,14 @@ pub struct FftConvolution {
     /// One input channel of a column and one output channel's direct sums.
     xcol: Vec<f64>,
     ycol: Vec<f64>,
+    /// Per input channel of the column being computed (r + m slots of N - H): |x_t| (non-finite
+    /// as the largest f64) and its suffix maxima max_{t' >= t} |x_t'|, formed once per column
+    /// for every start T0 the column's partition tries.
+    in_mag: Vec<Vec<f64>>,
+    in_suffix: Vec<Vec<f64>>,
+    /// Scratch of [`largest_within`]: the chunk minima and maxima of one level.
+    chunk_lo: Vec<f64>,
+    chunk_hi: Vec<f64>,
     /// Columns whose block length falls below this are summed directly.
     direct_below: usize,
     /// Columns summed directly and by transforms so far.
@@ -201,6 +210,10 @@ impl FftConvolution {
             acc: vec![Complex::new(0.0, 0.0); block + 1],
             xcol: vec![0.0; n],
             ycol: vec![0.0; n],
+            in_mag: vec![vec![0.0; rest]; r + m],
+            in_suffix: vec![vec![0.0; rest]; r + m],
+            chunk_lo: Vec::with_capacity(rest.div_ceil(2)),
+            chunk_hi: Vec::with_capacity(rest.div_ceil(2)),
             direct_below: 1,
             columns: [0; 2],
         }
@@ -295,15 +308,16 @@ impl FftConvolution {
                 };
             }
             // The column's block length: also the inputs' envelopes (samples i < N - H) vary by
-            // at most INPUT_RANGE inside a block ([`admissible`]). The input samples t < T0
+            // at most INPUT_RANGE inside a block ([`Self::input_block`]). The input samples t < T0
             // (T0 = 0, 8, 16, ... at most half the tail) may be convolved with the tail lags
             // directly instead, which leaves the envelope of the rest to bound the blocks: of
             // the T0 with an admissible block, the one of least estimated cost ([`start_cost`]).
             let (mut start, mut block, mut best) = (0, 0, f64::INFINITY);
             let mut t0 = 0;
             if rest > 0 {
+                self.input_magnitudes(terms, c);
                 loop {
-                    let b = self.input_block(terms, c, t0);
+                    let b = self.input_block(terms, t0);
                     if b >= self.direct_below {
                         let cost = start_cost(n, self.head, t0, b);
                         if cost < best {
@@ -337,31 +351,59 @@ impl FftConvolution {
         }
     }
 
-    /// The longest power of two at most B for which the envelope of every input channel of
-    /// column `c`, samples below `start` zeroed, varies by at most [`INPUT_RANGE`] inside every
-    /// block of its samples i < N - H ([`admissible`]).
+    /// |x_t| (non-finite as the largest f64) of every input channel of column `c` (samples
+    /// t < N - H) into `in_mag`, and their suffix maxima into `in_suffix`.
+    fn input_magnitudes(&mut self, terms: &[(Which, MatRef<'_, f64>, usize, f64)], c: usize) {
+        let rest = self.n - self.head;
+        let mut slot = 0;
+        for &(_, x, ch, _) in terms {
+            for k in 0..ch {
+                let mag = &mut self.in_mag[slot][..rest];
+                for (i, v) in mag.iter_mut().enumerate() {
+                    let a = x[(i * ch + k, c)].abs();
+                    *v = if a.is_finite() { a } else { f64::MAX };
+                }
+                let mut run = 0.0_f64;
+                for (s, &v) in self.in_suffix[slot][..rest]
+                    .iter_mut()
+                    .zip(mag.iter())
+                    .rev()
+                {
+                    run = run.max(v);
+                    *s = run;
+                }
+                slot += 1;
+            }
+        }
+    }
+
+    /// The longest power of two at most B for which the envelope of every input channel of the
+    /// column ([`Self::input_magnitudes`]), samples below `start` zeroed, varies by at most
+    /// [`INPUT_RANGE`] inside every block of its samples i < N - H ([`input_envelope`]).
     fn input_block(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
-        c: usize,
         start: usize,
     ) -> usize {
         let rest = self.n - self.head;
+        let channels: usize = terms.iter().map(|t| t.2).sum();
         let mut block = self.block;
-        for &(_, x, ch, _) in terms {
-            for k in 0..ch {
-                for (i, v) in self.xcol[..rest].iter_mut().enumerate() {
-                    let a = if i < start {
-                        0.0
-                    } else {
-                        x[(i * ch + k, c)].abs()
-                    };
-                    *v = if a.is_finite() { a } else { f64::MAX };
-                }
-                let mag = &self.xcol[..rest];
-                let peak = mag.iter().fold(0.0_f64, |a, &b| a.max(b));
-                block = admissible(mag, peak, block, &mut self.ycol[..rest]);
-            }
+        for slot in 0..channels {
+            let env = &mut self.ycol[..rest];
+            input_envelope(
+                &self.in_mag[slot][..rest],
+                &self.in_suffix[slot][..rest],
+                start,
+                env,
+            );
+            let b = largest_within(
+                env,
+                block,
+                INPUT_RANGE,
+                &mut self.chunk_lo,
+                &mut self.chunk_hi,
+            );
+            block = block.min(b);
         }
         block
     }
@@ -399,7 +441,7 @@ impl FftConvolution {
     }
 
     /// Direct sums over the first `lags` lags, sum_{j < min(lags, i + 1)} h_j x_{i - j}, added
-    /// to column `c`.
+    /// to column `c` (fixed-order dot products, [`dot`]).
     fn apply_direct(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
@@ -412,18 +454,16 @@ impl FftConvolution {
             self.ycol.fill(0.0);
             for &(which, x, ch, sign) in terms {
                 for k in 0..ch {
-                    for (i, v) in self.xcol.iter_mut().enumerate() {
-                        *v = x[(i * ch + k, c)];
+                    // The input in reverse (xcol[n - 1 - t] = x_t), so that x_{i-j} runs forward
+                    // with j: y_i = dot(h_0..h_{len-1}, x_i..x_{i-len+1}).
+                    for (t, v) in self.xcol.iter_mut().rev().enumerate() {
+                        *v = x[(t * ch + k, c)];
                     }
                     let h = &self.lags[which as usize][a * ch + k];
                     for (i, y) in self.ycol.iter_mut().enumerate() {
                         let len = lags.min(i + 1);
-                        let xs = &self.xcol[i + 1 - len..=i];
-                        let mut v = 0.0;
-                        for (hj, xj) in h[..len].iter().zip(xs.iter().rev()) {
-                            v += hj * xj;
-                        }
-                        *y += sign * v;
+                        let from = n - 1 - i;
+                        *y += sign * dot(&h[..len], &self.xcol[from..from + len]);
                     }
                 }
             }
@@ -581,11 +621,10 @@ fn tail_block(mags: &[Vec<f64>], n: usize, head: usize) -> usize {
     let rest = n - head;
     let mut block = rest.max(1).next_power_of_two();
     let mut env = vec![0.0_f64; rest];
+    let (mut lo, mut hi) = (Vec::new(), Vec::new());
     for mag in mags {
         envelope(mag, head, &mut env);
-        while block > 1 && !within_range(&env, block) {
-            block /= 2;
-        }
+        block = largest_within(&env, block, BLOCK_RANGE, &mut lo, &mut hi);
     }
     block
 }
@@ -627,59 +666,97 @@ fn envelope(mag: &[f64], head: usize, env: &mut [f64]) {
     }
 }
 
-/// Whether `env` varies by at most [`BLOCK_RANGE`] inside every block of `block` samples.
-fn within_range(env: &[f64], block: usize) -> bool {
-    within(env, block, BLOCK_RANGE)
+/// The largest power of two B <= `max_block` (a power of two) for which `env` varies by at most
+/// a factor `range` inside every block of B samples (the blocks [qB, qB + B), the last one
+/// partial; a block of zeros counts as within). A block within range has its halves within
+/// range, so this is found bottom-up from B = 1 (always within) in O(len) work: the minima and
+/// maxima of the blocks of 2B are those of pairs of blocks of B. `lo` and `hi` are scratch.
+fn largest_within(
+    env: &[f64],
+    max_block: usize,
+    range: f64,
+    lo: &mut Vec<f64>,
+    hi: &mut Vec<f64>,
+) -> usize {
+    // The envelopes hold no NaN (non-finite magnitudes enter as f64::MAX) and no negative
+    // values, so plain comparisons give f64::min and f64::max.
+    let (min, max) = (
+        |a: f64, b: f64| if b < a { b } else { a },
+        |a: f64, b: f64| if b > a { b } else { a },
+    );
+    let within = |l: f64, h: f64| h <= l * range || h == 0.0;
+    if max_block < 2 {
+        return max_block.max(1);
+    }
+    lo.clear();
+    hi.clear();
+    let pairs = env.chunks_exact(2);
+    let odd = pairs.remainder().first().copied();
+    for c in pairs {
+        lo.push(min(c[0], c[1]));
+        hi.push(max(c[0], c[1]));
+    }
+    if let Some(v) = odd {
+        lo.push(v);
+        hi.push(v);
+    }
+    let mut block = 2;
+    loop {
+        if !lo.iter().zip(hi.iter()).all(|(&l, &h)| within(l, h)) {
+            return block / 2;
+        }
+        if block >= max_block {
+            return block;
+        }
+        let len = lo.len();
+        let next = len.div_ceil(2);
+        for k in 0..next {
+            let (a, b) = (2 * k, (2 * k + 1).min(len - 1));
+            lo[k] = min(lo[a], lo[b]);
+            hi[k] = max(hi[a], hi[b]);
+        }
+        lo.truncate(next);
+        hi.truncate(next);
+        block *= 2;
+    }
 }
 
-/// Whether `env` varies by at most a factor `range` inside every block of `block` samples.
-fn within(env: &[f64], block: usize, range: f64) -> bool {
-    env.chunks(block).all(|c| {
-        let (lo, hi) = c.iter().fold((f64::INFINITY, 0.0_f64), |(lo, hi), &v| {
-            (lo.min(v), hi.max(v))
-        });
-        hi <= lo * range || hi == 0.0
-    })
-}
-
-/// The envelope X_t of an input's magnitudes `mag` (the module docs): running maxima from
-/// both sides, min(max_{t' <= t} |x_t'|, max_{t' >= t} |x_t'|), floored at [`ENVELOPE_FLOOR`]
-/// times `peak`, between the first and the last sample above that floor; before the first and
-/// after the last such sample it is held at its value there (a start from zero, samples zeroed
-/// below T0, a finite signal's end: no growth or decay). All zero if no sample is above it.
-fn input_envelope(mag: &[f64], peak: f64, env: &mut [f64]) {
+/// The envelope X_t of an input's magnitudes `mag` with the samples t < `start` taken as zero
+/// (the module docs): running maxima from both sides, min(max_{t' <= t} |x_t'|,
+/// max_{t' >= t} |x_t'|) (the second read off `suffix`, the suffix maxima of `mag`), floored at
+/// [`ENVELOPE_FLOOR`] times the peak, between the first and the last sample above that floor;
+/// before the first and after the last such sample it is held at its value there (a start
+/// from zero, samples zeroed below T0, a finite signal's end: no growth or decay). All zero if
+/// no sample is above it.
+fn input_envelope(mag: &[f64], suffix: &[f64], start: usize, env: &mut [f64]) {
+    let peak = suffix.get(start).copied().unwrap_or(0.0);
     let floor = peak * ENVELOPE_FLOOR;
+    let tail = &mag[start.min(mag.len())..];
     let (Some(first), Some(last)) = (
-        mag.iter().position(|&v| v > floor),
-        mag.iter().rposition(|&v| v > floor),
+        tail.iter().position(|&v| v > floor).map(|t| t + start),
+        tail.iter().rposition(|&v| v > floor).map(|t| t + start),
     ) else {
         env.fill(0.0);
         return;
     };
+    // Beyond `last` every sample is at most the floor, below |x_last|: the suffix maxima of
+    // [first, last] are those of the whole signal.
+    // No NaN and no negative values (as in [`largest_within`]): plain comparisons.
     let mut run = 0.0_f64;
-    for (e, &v) in env[first..=last].iter_mut().zip(&mag[first..=last]).rev() {
-        run = run.max(v);
-        *e = run;
-    }
-    let mut run = 0.0_f64;
-    for (e, &v) in env[first..=last].iter_mut().zip(&mag[first..=last]) {
-        run = run.max(v);
-        *e = e.min(run).max(floor);
+    for ((e, &v), &right) in env[first..=last]
+        .iter_mut()
+        .zip(&mag[first..=last])
+        .zip(&suffix[first..=last])
+    {
+        if v > run {
+            run = v;
+        }
+        let x = if run < right { run } else { right };
+        *e = if floor > x { floor } else { x };
     }
     let (lo, hi) = (env[first], env[last]);
     env[..first].fill(lo);
     env[last + 1..].fill(hi);
-}
-
-/// The longest power of two at most `block` for which the envelope of `mag`
-/// ([`input_envelope`], floor relative to `peak`; `env` is scratch of `mag`'s length) varies by
-/// at most [`INPUT_RANGE`] inside every block.
-fn admissible(mag: &[f64], peak: f64, mut block: usize, env: &mut [f64]) -> usize {
-    input_envelope(mag, peak, env);
-    while block > 1 && !within(env, block, INPUT_RANGE) {
-        block /= 2;
-    }
-    block
 }
 
 impl TrialKernel for FftConvolution {
@@ -732,5 +809,107 @@ impl TrialKernel for FftConvolution {
         let (w, r) = wr.split_at_row(nr);
         let (cr, cm) = (self.r, self.m);
         self.apply(&[(Which::T, w, cr, -1.0), (Which::S, r, cm, 1.0)], None, e);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The specification of [`largest_within`]: halve from `max_block` until every block of
+    /// `env` (the last one partial) varies by at most `range` (or is all zeros).
+    fn halving(env: &[f64], mut block: usize, range: f64) -> usize {
+        let within = |b: usize| {
+            env.chunks(b).all(|c| {
+                let (lo, hi) = c
+                    .iter()
+                    .fold((f64::INFINITY, 0.0_f64), |(l, h), &v| (l.min(v), h.max(v)));
+                hi <= lo * range || hi == 0.0
+            })
+        };
+        while block > 1 && !within(block) {
+            block /= 2;
+        }
+        block
+    }
+
+    /// The specification of [`input_envelope`]: the samples below `start` set to zero, then
+    /// the two-sided running maxima over [first, last] of the samples above the floor, held
+    /// constant outside.
+    fn envelope_spec(mag: &[f64], start: usize) -> Vec<f64> {
+        let m: Vec<f64> = (0..mag.len())
+            .map(|i| if i < start { 0.0 } else { mag[i] })
+            .collect();
+        let peak = m.iter().fold(0.0_f64, |a, &b| a.max(b));
+        let floor = peak * ENVELOPE_FLOOR;
+        let mut env = vec![0.0; m.len()];
+        let (Some(first), Some(last)) = (
+            m.iter().position(|&v| v > floor),
+            m.iter().rposition(|&v| v > floor),
+        ) else {
+            return env;
+        };
+        for t in first..=last {
+            let left = m[first..=t].iter().fold(0.0_f64, |a, &b| a.max(b));
+            let right = m[t..=last].iter().fold(0.0_f64, |a, &b| a.max(b));
+            env[t] = left.min(right).max(floor);
+        }
+        let (lo, hi) = (env[first], env[last]);
+        env[..first].fill(lo);
+        env[last + 1..].fill(hi);
+        env
+    }
+
+    /// Magnitudes with the features the rules react to: runs of zeros, growth and decay over
+    /// many orders of magnitude, oscillation, f64::MAX for non-finite samples.
+    fn magnitudes() -> impl Strategy<Value = Vec<f64>> {
+        prop::collection::vec(
+            prop_oneof![
+                3 => (-30.0_f64..30.0).prop_map(|e| 10f64.powf(e)),
+                1 => Just(0.0),
+                1 => (0.0_f64..1.0),
+                1 => Just(f64::MAX),
+            ],
+            0..300,
+        )
+    }
+
+    proptest! {
+        /// The bottom-up search gives what halving from the top gives, for every block bound
+        /// and range.
+        #[test]
+        fn largest_within_is_the_halving_search(
+            env in magnitudes(),
+            level in 0u32..10,
+            range in prop_oneof![Just(16.0), Just(2.0), Just(1.0)],
+        ) {
+            let max_block = 1usize << level;
+            let (mut lo, mut hi) = (Vec::new(), Vec::new());
+            prop_assert_eq!(
+                largest_within(&env, max_block, range, &mut lo, &mut hi),
+                halving(&env, max_block, range)
+            );
+        }
+
+        /// The envelope from the magnitudes and their suffix maxima, for any start, is the
+        /// specification's, value for value.
+        #[test]
+        fn input_envelope_is_its_specification(mag in magnitudes(), start_frac in 0.0_f64..1.2) {
+            let start = ((mag.len() as f64) * start_frac) as usize;
+            let mut suffix = vec![0.0; mag.len()];
+            let mut run = 0.0_f64;
+            for (s, &v) in suffix.iter_mut().zip(&mag).rev() {
+                run = run.max(v);
+                *s = run;
+            }
+            let mut env = vec![f64::NAN; mag.len()];
+            input_envelope(&mag, &suffix, start, &mut env);
+            let want = envelope_spec(&mag, start);
+            prop_assert_eq!(
+                env.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+        }
     }
 }
