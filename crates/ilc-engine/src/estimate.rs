@@ -159,7 +159,8 @@ fn operator_work(plant: &PlantPoint, sampling: Sampling, kernel: ilc_core::Kerne
 /// Every operator holds the Markov blocks (N m r) and the free response (N m n). The dense
 /// kernel adds G (N m x N r), [T | -S] (N m x N (r + m)) and the Markov blocks of T and S;
 /// the FFT kernel only the blocks of T and S, and per thread the lags of G, T and S and their
-/// tail spectra (about 4 N complex values per channel pair over the block lengths it uses).
+/// tail spectra (about 4 N complex values per channel pair over the block lengths it uses), and
+/// per input channel a column's block spectra (2 N complex values), magnitudes and suffix maxima.
 /// The state-space kernel adds nothing that grows with N beyond a lane block.
 fn case_memory(plant: &PlantPoint, sampling: Sampling, kernel: ilc_core::Kernel) -> (f64, f64) {
     let n = sampling.n_samples as f64;
@@ -176,7 +177,7 @@ fn case_memory(plant: &PlantPoint, sampling: Sampling, kernel: ilc_core::Kernel)
         ilc_core::Kernel::StateSpace => (base, 0.0),
         ilc_core::Kernel::Fft => (
             base + blocks,
-            8.0 * n * pairs + 64.0 * n * pairs + 32.0 * n * (r + m),
+            8.0 * n * pairs + 64.0 * n * pairs + 48.0 * n * (r + m),
         ),
     };
     (8.0 * op, kernel_bytes)
