@@ -518,9 +518,7 @@ impl FftConvolution {
                             let q = s - p;
                             let hp = &h[p * half..(p + 1) * half];
                             let xq = &xs[q * half..(q + 1) * half];
-                            for ((z, hz), xz) in acc.iter_mut().zip(hp).zip(xq) {
-                                *z += hz * xz * sign;
-                            }
+                            spectral_product(acc, hp, xq, sign);
                         }
                         slot += 1;
                     }
@@ -540,6 +538,51 @@ impl FftConvolution {
                 }
             }
         }
+    }
+}
+
+/// `acc += h x sign` element by element (complex products, as `num_complex` forms them: every
+/// product and sum rounded on its own), compiled for AVX2 where the CPU has it: the same bits
+/// on every path.
+fn spectral_product(acc: &mut [Complex<f64>], h: &[Complex<f64>], x: &[Complex<f64>], sign: f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { spectral_product_avx2(acc, h, x, sign) };
+        }
+    }
+    spectral_product_portable(acc, h, x, sign)
+}
+
+/// [`spectral_product_portable`] compiled with AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn spectral_product_avx2(
+    acc: &mut [Complex<f64>],
+    h: &[Complex<f64>],
+    x: &[Complex<f64>],
+    sign: f64,
+) {
+    spectral_product_portable(acc, h, x, sign)
+}
+
+/// The one definition of [`spectral_product`]'s arithmetic.
+#[inline(always)]
+fn spectral_product_portable(
+    acc: &mut [Complex<f64>],
+    h: &[Complex<f64>],
+    x: &[Complex<f64>],
+    sign: f64,
+) {
+    for ((z, hz), xz) in acc.iter_mut().zip(h).zip(x) {
+        let re = (hz.re * xz.re - hz.im * xz.im) * sign;
+        let im = (hz.re * xz.im + hz.im * xz.re) * sign;
+        z.re += re;
+        z.im += im;
     }
 }
 
@@ -873,6 +916,36 @@ mod tests {
             ],
             0..300,
         )
+    }
+
+    /// The spectral products give the bits of `num_complex`'s `z += h * x * sign` (what the
+    /// kernel computed before they were written out) on every instruction-set path.
+    #[test]
+    fn spectral_products_are_num_complex_products_on_every_path() {
+        let v = |k: usize| ((k as f64 * 0.618).sin() * 1e4).fract() * 3.0;
+        for len in [0, 1, 3, 4, 5, 17, 64, 1025] {
+            let c = |o: usize| -> Vec<Complex<f64>> {
+                (0..len)
+                    .map(|k| Complex::new(v(k + o), v(k + o + 7_000)))
+                    .collect()
+            };
+            let (h, x, start) = (c(1), c(2_000), c(4_000));
+            for sign in [1.0, -1.0] {
+                let mut want = start.clone();
+                for ((z, hz), xz) in want.iter_mut().zip(&h).zip(&x) {
+                    *z += hz * xz * sign;
+                }
+                let bits = |a: &[Complex<f64>]| -> Vec<(u64, u64)> {
+                    a.iter().map(|z| (z.re.to_bits(), z.im.to_bits())).collect()
+                };
+                let mut got = start.clone();
+                spectral_product(&mut got, &h, &x, sign);
+                assert_eq!(bits(&got), bits(&want), "len {len}");
+                let mut portable = start.clone();
+                spectral_product_portable(&mut portable, &h, &x, sign);
+                assert_eq!(bits(&portable), bits(&want), "len {len}");
+            }
+        }
     }
 
     proptest! {
