@@ -841,3 +841,42 @@ fn a_plant_no_input_reaches_runs_on_no_state() {
     }
     assert_eq!(ss[0].trials_run, 12);
 }
+
+/// Inputs that end on a zero crossing (or decay in their last samples) get an end cut: their
+/// last samples are convolved with the tail lags directly and the rest by long blocks, where
+/// the inputs' block rule alone (the right-hand running maximum dropping to ~1e-16 at the end)
+/// admits no block, and the column was summed directly (N^2 / 2 products). One trial pass of E3
+/// (K2 = 0.2, N = 4000) on the FFT kernel as chosen, against the state-space kernel's pass on
+/// the same operator: 1e-9 relative, every column by transforms, every one with an end cut.
+#[test]
+fn fft_inputs_ending_on_a_zero_crossing_get_an_end_cut() {
+    let n = 4000;
+    let k2 = Mat::from_fn(1, 1, |_, _| 0.2);
+    let op = Operator::new_structured(&e3(n), n, Lead::Auto, &k2).unwrap();
+    let last = (n - 1) as f64;
+    // sin(k pi i / (N - 1)) is ~1e-16 at i = N - 1; the third decays over its last 40 samples.
+    let w = Mat::from_fn(n, 3, |i, j| {
+        let x = i as f64 / last;
+        match j {
+            0 => (3.0 * std::f64::consts::PI * x).sin(),
+            1 => (7.0 * std::f64::consts::PI * x).sin() * (1.0 + x),
+            _ => (20.0 * x).cos() * (-((i as f64 - last + 40.0).max(0.0)) / 2.0).exp(),
+        }
+    });
+    let sr = Mat::from_fn(n, 3, |i, j| (0.01 * (i + 5 * j) as f64).cos());
+    let mut fft = FftConvolution::new(&op);
+    let mut e_fft = Mat::<f64>::zeros(n, 3);
+    fft.closed_loop(&op, w.as_ref(), sr.as_ref(), e_fft.as_mut(), Par::Seq);
+    let mut ss = Kernel::StateSpace.instantiate(&op);
+    let mut e_ss = Mat::<f64>::zeros(n, 3);
+    ss.closed_loop(&op, w.as_ref(), sr.as_ref(), e_ss.as_mut(), Par::Seq);
+    for c in 0..3 {
+        let scale = (0..n).fold(0.0_f64, |a, i| a.max(e_ss[(i, c)].abs()));
+        let diff = (0..n).fold(0.0_f64, |a, i| a.max((e_fft[(i, c)] - e_ss[(i, c)]).abs()));
+        eprintln!("column {c}: fft vs state-space {:e}", diff / scale);
+        assert!(diff / scale < 1e-9, "column {c}: {:e}", diff / scale);
+    }
+    assert_eq!(fft.columns_run(), (0, 3), "every column by transforms");
+    eprintln!("end cuts {}", fft.end_cuts_run());
+    assert_eq!(fft.end_cuts_run(), 3, "every column with an end cut");
+}

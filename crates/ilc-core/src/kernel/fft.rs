@@ -75,8 +75,19 @@
 //! directly (T0 N products) and the rule applied to the rest (samples below T0 taken as zero):
 //! of T0 = 0, 8, 16, 32, ..., at most half the tail, with a block of at least [`DIRECT_BELOW`],
 //! the one of least estimated cost (direct products, transforms, spectral products); a column
-//! for which none is admissible is summed directly (N^2 / 2 products; the long-horizon tests do
-//! not show one). The choice depends on the column alone, so batch independence holds.
+//! for which none is admissible is summed directly (N^2 / 2 products).
+//!
+//! The end of an input has the same trouble in mirror image: a learning input that crosses zero
+//! (or decays) in its last samples has a right-hand running maximum that drops there, by orders
+//! of magnitude within the last block (a 20,000-sample column reached 580x), which left it no
+//! admissible block. So where the blocks are still short, the samples t >= E of an end cut may
+//! be convolved with the tail lags directly ((N - H - E)^2 / 2 products) and the rule applied to
+//! the rest (samples from E on taken as zero). The cut is placed just after the largest sample of
+//! the last 16, 64, 256 or 1024 tail samples ([`END_CUTS`]), so the cut signal ends on a sample
+//! that no later one exceeds. The error bound holds as for T0: the blocks see a signal whose
+//! envelope is checked, and the rest is summed directly. The cut that admits the longest blocks
+//! with the last start tried is kept if, with its own best start, it lowers the estimated cost.
+//! The choice depends on the column alone, so batch independence holds.
 //!
 //! The tests check the result, not only the model: the property test and the fixed seeds of
 //! `tests/kernels.rs` compare with the dense kernel on every trial (1e-9 relative) with the
@@ -148,6 +159,8 @@ pub struct FftConvolution {
     direct_below: usize,
     /// Columns summed directly and by transforms so far.
     columns: [usize; 2],
+    /// Columns whose last input samples were convolved directly (an end cut) so far.
+    end_cuts: usize,
 }
 
 impl std::fmt::Debug for FftConvolution {
@@ -216,6 +229,7 @@ impl FftConvolution {
             chunk_hi: Vec::with_capacity(rest.div_ceil(2)),
             direct_below: 1,
             columns: [0; 2],
+            end_cuts: 0,
         }
     }
 
@@ -234,6 +248,12 @@ impl FftConvolution {
     /// How many columns this kernel has computed by direct sums only and with tail transforms.
     pub fn columns_run(&self) -> (usize, usize) {
         (self.columns[0], self.columns[1])
+    }
+
+    /// How many of the columns computed with tail transforms had their last input samples
+    /// convolved directly (an end cut) so far.
+    pub fn end_cuts_run(&self) -> usize {
+        self.end_cuts
     }
 
     /// The kernel's head length H and longest tail block length B.
@@ -311,27 +331,38 @@ impl FftConvolution {
             // at most INPUT_RANGE inside a block ([`Self::input_block`]). The input samples t < T0
             // (T0 = 0, 8, 16, ... at most half the tail) may be convolved with the tail lags
             // directly instead, which leaves the envelope of the rest to bound the blocks: of
-            // the T0 with an admissible block, the one of least estimated cost ([`start_cost`]).
-            let (mut start, mut block, mut best) = (0, 0, f64::INFINITY);
-            let mut t0 = 0;
+            // the T0 with an admissible block, the one of least estimated cost ([`column_cost`]).
+            // Likewise the samples from an end cut E on ([`END_CUTS`]): where the blocks are
+            // still short (an input that decays or crosses zero just before the horizon ends),
+            // cuts at the largest sample of each of the last few stretches are tried.
+            let (mut start, mut end, mut block, mut best) = (0, rest, 0, f64::INFINITY);
             if rest > 0 {
                 self.input_magnitudes(terms, c);
-                loop {
-                    let b = self.input_block(terms, t0);
-                    if b >= self.direct_below {
-                        let cost = start_cost(n, self.head, t0, b);
-                        if cost < best {
-                            (start, block, best) = (t0, b, cost);
-                        }
-                        if b == self.block {
-                            // Longer starts only add direct products.
+                let last_start =
+                    self.best_start(terms, rest, n, (&mut start, &mut block, &mut best));
+                if block < self.block {
+                    // The cut that admits the longest blocks with the start constraint mostly
+                    // lifted (the last start tried), then the starts again with that cut.
+                    let mut cut = (rest, block);
+                    for len in END_CUTS {
+                        if 4 * len > rest {
                             break;
                         }
+                        let e = self.end_cut(len);
+                        if e > last_start && e < rest {
+                            let b = self.input_block(terms, last_start, e);
+                            if b > cut.1 {
+                                cut = (e, b);
+                            }
+                        }
                     }
-                    if 2 * t0.max(4) > rest {
-                        break;
+                    if cut.0 < rest {
+                        let (mut s2, mut b2, mut c2) = (0, 0, f64::INFINITY);
+                        self.best_start(terms, cut.0, n, (&mut s2, &mut b2, &mut c2));
+                        if c2 < best {
+                            (start, end, block) = (s2, cut.0, b2);
+                        }
                     }
-                    t0 = (2 * t0).max(8);
                 }
             }
             if rest == 0 || block < self.direct_below {
@@ -343,11 +374,47 @@ impl FftConvolution {
                     self.apply_direct(terms, self.head, c, out.as_mut());
                 }
                 if start > 0 {
-                    self.apply_start(terms, start, c, out.as_mut());
+                    self.apply_range(terms, 0..start, c, out.as_mut());
+                }
+                if end < rest {
+                    self.end_cuts += 1;
+                    self.apply_range(terms, end..rest, c, out.as_mut());
                 }
                 let level = block.trailing_zeros() as usize;
-                self.apply_tail(terms, level, start, c, out.as_mut());
+                self.apply_tail(terms, level, start..end, c, out.as_mut());
             }
+        }
+    }
+
+    /// The start T0 = 0, 8, 16, ... (at most half the tail) of least estimated cost whose block
+    /// ([`Self::input_block`], samples from `end` on zeroed) is admissible, written into `best`
+    /// as (start, block, cost) when it beats what `best` holds. Returns the last start tried.
+    fn best_start(
+        &mut self,
+        terms: &[(Which, MatRef<'_, f64>, usize, f64)],
+        end: usize,
+        n: usize,
+        best: (&mut usize, &mut usize, &mut f64),
+    ) -> usize {
+        let rest = self.n - self.head;
+        let (start, block, cost) = best;
+        let mut t0 = 0;
+        loop {
+            let b = self.input_block(terms, t0, end);
+            if b >= self.direct_below {
+                let c = column_cost(n, self.head, t0, end, b);
+                if c < *cost {
+                    (*start, *block, *cost) = (t0, b, c);
+                }
+                if b == self.block {
+                    // Longer starts only add direct products.
+                    return t0;
+                }
+            }
+            if 2 * t0.max(4) > rest.min(end) {
+                return t0;
+            }
+            t0 = (2 * t0).max(8);
         }
     }
 
@@ -378,24 +445,37 @@ impl FftConvolution {
     }
 
     /// The longest power of two at most B for which the envelope of every input channel of the
-    /// column ([`Self::input_magnitudes`]), samples below `start` zeroed, varies by at most
-    /// [`INPUT_RANGE`] inside every block of its samples i < N - H ([`input_envelope`]).
+    /// column ([`Self::input_magnitudes`]), samples below `start` and from `end` on zeroed,
+    /// varies by at most [`INPUT_RANGE`] inside every block of its samples i < N - H
+    /// ([`input_envelope`]).
     fn input_block(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
         start: usize,
+        end: usize,
     ) -> usize {
         let rest = self.n - self.head;
         let channels: usize = terms.iter().map(|t| t.2).sum();
         let mut block = self.block;
         for slot in 0..channels {
             let env = &mut self.ycol[..rest];
-            input_envelope(
-                &self.in_mag[slot][..rest],
-                &self.in_suffix[slot][..rest],
-                start,
-                env,
-            );
+            let mag = &self.in_mag[slot][..rest];
+            if end >= rest {
+                input_envelope(mag, &self.in_suffix[slot][..rest], start, env);
+            } else {
+                // The suffix maxima of the cut signal, then its envelope, held after the cut.
+                let suffix = &mut self.xcol[..end];
+                let mut run = 0.0_f64;
+                for (s, &v) in suffix.iter_mut().zip(&mag[..end]).rev() {
+                    if v > run {
+                        run = v;
+                    }
+                    *s = run;
+                }
+                input_envelope(&mag[..end], suffix, start, &mut env[..end]);
+                let held = env[end - 1];
+                env[end..].fill(held);
+            }
             let b = largest_within(
                 env,
                 block,
@@ -408,12 +488,27 @@ impl FftConvolution {
         block
     }
 
-    /// The tail lags (j >= H) against the input samples t < `start`, summed directly:
-    /// y_i += sum_{t < start, i - t >= H} h_{i - t} x_t.
-    fn apply_start(
+    /// The end cut for a last stretch of `len` tail samples: one past the largest sample of the
+    /// column's first input channel among the last `len` (the last such sample), so that the
+    /// cut signal ends on a sample no later one exceeds.
+    fn end_cut(&self, len: usize) -> usize {
+        let rest = self.n - self.head;
+        let mag = &self.in_mag[0][rest - len..rest];
+        let mut at = len - 1;
+        for (t, &v) in mag.iter().enumerate().rev() {
+            if v > mag[at] {
+                at = t;
+            }
+        }
+        rest - len + at + 1
+    }
+
+    /// The tail lags (j >= H) against the input samples t in `samples` (below T0, or from an end
+    /// cut on), summed directly: y_i += sum_{t in samples, i - t >= H} h_{i - t} x_t.
+    fn apply_range(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
-        start: usize,
+        samples: std::ops::Range<usize>,
         c: usize,
         mut out: MatMut<'_, f64>,
     ) {
@@ -423,7 +518,7 @@ impl FftConvolution {
             for &(which, x, ch, sign) in terms {
                 for k in 0..ch {
                     let h = &self.lags[which as usize][a * ch + k];
-                    for t in 0..start.min(n) {
+                    for t in samples.start..samples.end.min(n - head) {
                         let xt = sign * x[(t * ch + k, c)];
                         if xt == 0.0 {
                             continue;
@@ -474,12 +569,12 @@ impl FftConvolution {
     }
 
     /// The tail's partitioned convolution of the module docs with B = 2^level (input samples
-    /// below `start` left out: [`Self::apply_start`]), added to column `c` of `out`.
+    /// outside `samples` left out: [`Self::apply_range`]), added to column `c` of `out`.
     fn apply_tail(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
         level: usize,
-        start: usize,
+        samples: std::ops::Range<usize>,
         c: usize,
         mut out: MatMut<'_, f64>,
     ) {
@@ -500,7 +595,13 @@ impl FftConvolution {
         for &(_, x, ch, _) in terms {
             for k in 0..ch {
                 let xs = &mut self.xs[slot][..nb * half];
-                let xi = |i: usize| if i < start { 0.0 } else { x[(i * ch + k, c)] };
+                let xi = |i: usize| {
+                    if samples.contains(&i) {
+                        x[(i * ch + k, c)]
+                    } else {
+                        0.0
+                    }
+                };
                 block_spectra(plan, buf, b, rest, xi, xs);
                 slot += 1;
             }
@@ -684,13 +785,22 @@ fn cost(n: usize, head: usize, block: usize) -> f64 {
     2.0 * hf * (nf - hf / 2.0) + transforms + 4.0 * k * k * bf
 }
 
-/// Estimated flops per channel pair of a column's tail: the input samples t < `start` against
-/// the tail lags directly, the rest by blocks of `block` samples (the module docs).
-fn start_cost(n: usize, head: usize, start: usize, block: usize) -> f64 {
+/// Estimated flops per channel pair of a column's tail: the input samples t < `start` and
+/// t >= `end` against the tail lags directly, the rest by blocks of `block` samples (the module
+/// docs).
+fn column_cost(n: usize, head: usize, start: usize, end: usize, block: usize) -> f64 {
     let (rest, bf) = ((n - head) as f64, block as f64);
     let k = (rest / bf).ceil();
-    2.0 * start as f64 * rest + 20.0 * k * bf * (2.0 * bf).log2() + 4.0 * k * k * bf
+    let cut = rest - end as f64;
+    2.0 * start as f64 * rest
+        + cut * (cut + 1.0)
+        + 20.0 * k * bf * (2.0 * bf).log2()
+        + 4.0 * k * k * bf
 }
+
+/// Lengths of the last stretches of a column's input whose largest sample an end cut may be
+/// placed after (each at most a quarter of the tail).
+const END_CUTS: [usize; 4] = [16, 64, 256, 1024];
 
 /// The tail envelope H'_l (l < N - H) of the module docs of |h| = `mag` after `head` lags.
 fn envelope(mag: &[f64], head: usize, env: &mut [f64]) {
