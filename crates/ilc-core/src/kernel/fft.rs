@@ -335,11 +335,14 @@ impl FftConvolution {
             // Likewise the samples from an end cut E on ([`END_CUTS`]): where the blocks are
             // still short (an input that decays or crosses zero just before the horizon ends),
             // cuts at the largest sample of each of the last few stretches are tried.
-            let (mut start, mut end, mut block, mut best) = (0, rest, 0, f64::INFINITY);
+            let (mut start, mut end, mut block) = (0, rest, 0);
             if rest > 0 {
                 self.input_magnitudes(terms, c);
-                let last_start =
-                    self.best_start(terms, rest, n, (&mut start, &mut block, &mut best));
+                let (chosen, last_start) = self.best_start(terms, rest);
+                let mut best = f64::INFINITY;
+                if let Some((s, b, cost)) = chosen {
+                    (start, block, best) = (s, b, cost);
+                }
                 if block < self.block {
                     // The cut that admits the longest blocks with the start constraint mostly
                     // lifted (the last start tried), then the starts again with that cut.
@@ -357,10 +360,10 @@ impl FftConvolution {
                         }
                     }
                     if cut.0 < rest {
-                        let (mut s2, mut b2, mut c2) = (0, 0, f64::INFINITY);
-                        self.best_start(terms, cut.0, n, (&mut s2, &mut b2, &mut c2));
-                        if c2 < best {
-                            (start, end, block) = (s2, cut.0, b2);
+                        if let (Some((s, b, cost)), _) = self.best_start(terms, cut.0) {
+                            if cost < best {
+                                (start, end, block) = (s, cut.0, b);
+                            }
                         }
                     }
                 }
@@ -387,32 +390,30 @@ impl FftConvolution {
     }
 
     /// The start T0 = 0, 8, 16, ... (at most half the tail) of least estimated cost whose block
-    /// ([`Self::input_block`], samples from `end` on zeroed) is admissible, written into `best`
-    /// as (start, block, cost) when it beats what `best` holds. Returns the last start tried.
+    /// ([`Self::input_block`], samples from `end` on zeroed) is admissible, as (start, block,
+    /// cost) if there is one, and the last start tried.
     fn best_start(
         &mut self,
         terms: &[(Which, MatRef<'_, f64>, usize, f64)],
         end: usize,
-        n: usize,
-        best: (&mut usize, &mut usize, &mut f64),
-    ) -> usize {
+    ) -> (Option<(usize, usize, f64)>, usize) {
         let rest = self.n - self.head;
-        let (start, block, cost) = best;
+        let mut best: Option<(usize, usize, f64)> = None;
         let mut t0 = 0;
         loop {
             let b = self.input_block(terms, t0, end);
             if b >= self.direct_below {
-                let c = column_cost(n, self.head, t0, end, b);
-                if c < *cost {
-                    (*start, *block, *cost) = (t0, b, c);
+                let cost = column_cost(self.n, self.head, t0, end, b);
+                if best.is_none_or(|(_, _, c)| cost < c) {
+                    best = Some((t0, b, cost));
                 }
                 if b == self.block {
                     // Longer starts only add direct products.
-                    return t0;
+                    return (best, t0);
                 }
             }
             if 2 * t0.max(4) > rest.min(end) {
-                return t0;
+                return (best, t0);
             }
             t0 = (2 * t0).max(8);
         }
@@ -430,15 +431,7 @@ impl FftConvolution {
                     let a = x[(i * ch + k, c)].abs();
                     *v = if a.is_finite() { a } else { f64::MAX };
                 }
-                let mut run = 0.0_f64;
-                for (s, &v) in self.in_suffix[slot][..rest]
-                    .iter_mut()
-                    .zip(mag.iter())
-                    .rev()
-                {
-                    run = run.max(v);
-                    *s = run;
-                }
+                suffix_maxima(mag, &mut self.in_suffix[slot][..rest]);
                 slot += 1;
             }
         }
@@ -465,13 +458,7 @@ impl FftConvolution {
             } else {
                 // The suffix maxima of the cut signal, then its envelope, held after the cut.
                 let suffix = &mut self.xcol[..end];
-                let mut run = 0.0_f64;
-                for (s, &v) in suffix.iter_mut().zip(&mag[..end]).rev() {
-                    if v > run {
-                        run = v;
-                    }
-                    *s = run;
-                }
+                suffix_maxima(&mag[..end], suffix);
                 input_envelope(&mag[..end], suffix, start, &mut env[..end]);
                 let held = env[end - 1];
                 env[end..].fill(held);
@@ -871,6 +858,18 @@ fn largest_within(
         lo.truncate(next);
         hi.truncate(next);
         block *= 2;
+    }
+}
+
+/// `out[t] = max_{t' >= t} mag[t']`. The magnitudes hold no NaN (non-finite samples enter as
+/// f64::MAX) and no negative values, so a plain comparison gives f64::max.
+fn suffix_maxima(mag: &[f64], out: &mut [f64]) {
+    let mut run = 0.0_f64;
+    for (s, &v) in out.iter_mut().zip(mag).rev() {
+        if v > run {
+            run = v;
+        }
+        *s = run;
     }
 }
 
