@@ -107,6 +107,77 @@ struct Coefficients {
     m0_inv: Vec<f64>,
 }
 
+/// Room for the coefficients of every monomorphised shape on the stack (n <= 4, m, r <= 2:
+/// at most 44 values).
+const LOCAL_COEFFICIENTS: usize = 48;
+
+/// The coefficients one pass reads, cut to its shape. Built once per pass by
+/// [`Coefficients::local`]: from a copy on the stack when they fit, which no store of the pass
+/// can reach, so the compiler loads each one once instead of re-reading the plant's vectors
+/// through their pointers after every store of the sample loop.
+#[derive(Clone, Copy)]
+struct StepCoefficients<'a> {
+    a: &'a [f64],
+    b: &'a [f64],
+    c: &'a [f64],
+    d: &'a [f64],
+    k2: &'a [f64],
+    m0_inv: &'a [f64],
+}
+
+impl Coefficients {
+    /// The coefficients for shape `sh` (which must be this plant's), copied into `buf` when
+    /// they fit (see [`StepCoefficients`]); the same values either way.
+    #[inline(always)]
+    fn local<'a, S: Shape>(
+        &'a self,
+        sh: S,
+        buf: &'a mut [f64; LOCAL_COEFFICIENTS],
+    ) -> StepCoefficients<'a> {
+        let (n, m, r) = (sh.n(), sh.m(), sh.r());
+        let parts = [
+            &self.a[..n * n],
+            &self.b[..n * r],
+            &self.c[..m * n],
+            &self.d[..m * r],
+            &self.k2[..r * m],
+            &self.m0_inv[..m * m],
+        ];
+        let total: usize = parts.iter().map(|p| p.len()).sum();
+        if total > LOCAL_COEFFICIENTS {
+            let [a, b, c, d, k2, m0_inv] = parts;
+            return StepCoefficients {
+                a,
+                b,
+                c,
+                d,
+                k2,
+                m0_inv,
+            };
+        }
+        let mut at = 0;
+        for p in parts {
+            buf[at..at + p.len()].copy_from_slice(p);
+            at += p.len();
+        }
+        let buf: &'a [f64; LOCAL_COEFFICIENTS] = buf;
+        let (a, rest) = buf.split_at(n * n);
+        let (b, rest) = rest.split_at(n * r);
+        let (c, rest) = rest.split_at(m * n);
+        let (d, rest) = rest.split_at(m * r);
+        let (k2, rest) = rest.split_at(r * m);
+        let m0_inv = &rest[..m * m];
+        StepCoefficients {
+            a,
+            b,
+            c,
+            d,
+            k2,
+            m0_inv,
+        }
+    }
+}
+
 /// Instruction sets the recursion is compiled for, detected once per kernel (the vector paths
 /// need FMA too). Only the vector width changes: the arithmetic is the same IEEE operations in
 /// the same order (the recursion's multiply-adds are explicit `mul_add`s, correctly rounded on
@@ -501,7 +572,7 @@ impl<'a, const W: usize> StepRows<'a, W> {
 #[allow(clippy::too_many_arguments)]
 fn step<S: Shape, const W: usize>(
     sh: S,
-    k: &Coefficients,
+    k: &StepCoefficients<'_>,
     mode: Mode,
     has_w: bool,
     has_r: bool,
@@ -586,6 +657,8 @@ fn recur<S: Shape, const W: usize>(
     lanes: Lanes<'_, W>,
 ) {
     let (m, ni) = (sh.m(), sh.r());
+    let mut buf = [0.0; LOCAL_COEFFICIENTS];
+    let k = k.local(sh, &mut buf);
     let mut rows = StepRows::split(sh, lanes.small);
     rows.x.fill([0.0; W]);
     let w_all = &lanes.w[..if has_w { n_samples * ni } else { 0 }];
@@ -602,7 +675,7 @@ fn recur<S: Shape, const W: usize>(
         } else {
             &[]
         };
-        step(sh, k, mode, has_w, has_r, wi, ri, &mut rows);
+        step(sh, &k, mode, has_w, has_r, wi, ri, &mut rows);
         e_all[i * m..(i + 1) * m].copy_from_slice(rows.ev);
     }
 }
@@ -840,7 +913,6 @@ mod tests {
                     (true, false, true),
                     (false, false, false),
                 ] {
-                    blk.rotate();
                     let law = LaneLaw {
                         lam,
                         use_prev,

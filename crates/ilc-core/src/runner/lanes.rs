@@ -210,7 +210,6 @@ impl Driver<'_> {
                     blk.clear_lane(l);
                 }
             }
-            blk.rotate();
             trial += 1;
             let first_update = trial == 2;
             let law = LaneLaw {

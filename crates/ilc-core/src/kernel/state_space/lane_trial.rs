@@ -16,6 +16,7 @@
 
 use super::{recur, step, Coefficients, Dynamic, Fixed, Isa, Lanes, Mode, Shape};
 use super::{StateSpaceLanes, StepRows};
+use super::{StepCoefficients, LOCAL_COEFFICIENTS};
 
 /// The learning law's switches of one trial, the same for every lane of a block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -69,11 +70,27 @@ impl<const W: usize> NormAcc<W> {
     /// all samples, and for lam > 0 over the controllable and the uncontrollable samples.
     #[inline(always)]
     fn add_trial<S: Shape>(&mut self, sh: S, e: &[[f64; W]], n: usize, lam: usize) {
-        for g in (0..W).step_by(SUM_LANES) {
-            let all = range_sums(sh, e, g, 0, n);
+        if W % SUM_LANES == 0 {
+            self.add_trial_in::<S, SUM_LANES>(sh, e, n, lam);
+        } else {
+            self.add_trial_in::<S, SUM_LANES_NARROW>(sh, e, n, lam);
+        }
+    }
+
+    /// [`Self::add_trial`] over groups of `G` lanes (`G` divides `W`).
+    #[inline(always)]
+    fn add_trial_in<S: Shape, const G: usize>(
+        &mut self,
+        sh: S,
+        e: &[[f64; W]],
+        n: usize,
+        lam: usize,
+    ) {
+        for g in (0..W).step_by(G) {
+            let all = range_sums::<S, W, G>(sh, e, g, 0, n);
             store(&mut self.l1, &mut self.l2, &mut self.max, g, all);
             if lam > 0 {
-                let ctrl = range_sums(sh, e, g, lam, n);
+                let ctrl = range_sums::<S, W, G>(sh, e, g, lam, n);
                 store(
                     &mut self.ctrl_l1,
                     &mut self.ctrl_l2,
@@ -81,10 +98,10 @@ impl<const W: usize> NormAcc<W> {
                     g,
                     ctrl,
                 );
-                let unc = range_sums(sh, e, g, 0, lam);
+                let unc = range_sums::<S, W, G>(sh, e, g, 0, lam);
                 let unc_sum = add(&add(&unc.0[0], &unc.0[1]), &add(&unc.0[2], &unc.0[3]));
-                self.unc_max[g..g + SUM_LANES].copy_from_slice(&unc.2);
-                self.unc_sum[g..g + SUM_LANES].copy_from_slice(&unc_sum);
+                self.unc_max[g..g + G].copy_from_slice(&unc.2);
+                self.unc_sum[g..g + G].copy_from_slice(&unc_sum);
             }
         }
     }
@@ -95,60 +112,68 @@ impl<const W: usize> NormAcc<W> {
     }
 }
 
-/// Lanes summed together in [`range_sums`] (one 512-bit vector): its accumulators then stay in
-/// registers.
-const SUM_LANES: usize = 8;
+/// Lanes summed together in [`range_sums`] (two 512-bit vectors): their 24 accumulators stay in
+/// registers, and two independent groups keep both vector units busy (groups of 8 lanes ran
+/// 1.8x slower in a C model of this pass).
+const SUM_LANES: usize = 16;
+
+/// The group width of blocks narrower than [`SUM_LANES`] (one 512-bit vector).
+const SUM_LANES_NARROW: usize = 8;
 
 /// Partial sums (4 accumulators, element i of the range to accumulator (i - start) mod 4, as
 /// the norm module's slice sums) of the per-sample maxima, and of their squares, and their
 /// maximum, over samples `start..end` of lanes `g..g + SUM_LANES`.
 #[allow(clippy::type_complexity)]
 #[inline(always)]
-fn range_sums<S: Shape, const W: usize>(
+fn range_sums<S: Shape, const W: usize, const G: usize>(
     sh: S,
     e: &[[f64; W]],
     g: usize,
     start: usize,
     end: usize,
-) -> (
-    [[f64; SUM_LANES]; 4],
-    [[f64; SUM_LANES]; 4],
-    [f64; SUM_LANES],
-) {
-    let z = [0.0; SUM_LANES];
-    let (mut s, mut sq, mut mx) = ([z; 4], [z; 4], z);
+) -> ([[f64; G]; 4], [[f64; G]; 4], [f64; G]) {
+    let z = [0.0; G];
+    // Four running maxima (one per accumulator), so no chain of dependent maxima runs through
+    // every sample. Combining them in any order gives the same bits: `max` never takes a NaN
+    // (`b > a` is false for one), and every operand is >= +0.
+    let (mut s, mut sq, mut mx) = ([z; 4], [z; 4], [z; 4]);
     let mut i = start;
     while i + 4 <= end {
         for q in 0..4 {
-            let a = maxima(sh, e, g, i + q);
+            let a = maxima::<S, W, G>(sh, e, g, i + q);
             s[q] = add(&s[q], &a);
             sq[q] = add(&sq[q], &mul(&a, &a));
-            mx = max(&mx, &a);
+            mx[q] = max(&mx[q], &a);
         }
         i += 4;
     }
     for q in 0..end - i {
-        let a = maxima(sh, e, g, i + q);
+        let a = maxima::<S, W, G>(sh, e, g, i + q);
         s[q] = add(&s[q], &a);
         sq[q] = add(&sq[q], &mul(&a, &a));
-        mx = max(&mx, &a);
+        mx[q] = max(&mx[q], &a);
     }
-    (s, sq, mx)
+    (s, sq, max(&max(&mx[0], &mx[1]), &max(&mx[2], &mx[3])))
 }
 
-/// a = max_j |e_j(i)| of lanes `g..g + SUM_LANES` (NaN if a component is NaN), as
+/// a = max_j |e_j(i)| of lanes `g..g + G` (NaN if a component is NaN), as
 /// `norm::sample_maxima`.
 #[inline(always)]
-fn maxima<S: Shape, const W: usize>(sh: S, e: &[[f64; W]], g: usize, i: usize) -> [f64; SUM_LANES] {
+fn maxima<S: Shape, const W: usize, const G: usize>(
+    sh: S,
+    e: &[[f64; W]],
+    g: usize,
+    i: usize,
+) -> [f64; G] {
     let m = sh.m();
-    let mut a = [0.0; SUM_LANES];
+    let mut a = [0.0; G];
     if m == 1 {
-        for l in 0..SUM_LANES {
+        for l in 0..G {
             a[l] = e[i][g + l].abs();
         }
     } else {
         for row in &e[i * m..(i + 1) * m] {
-            for l in 0..SUM_LANES {
+            for l in 0..G {
                 let x = row[g + l].abs();
                 a[l] = if x > a[l] || x.is_nan() { x } else { a[l] };
             }
@@ -157,25 +182,21 @@ fn maxima<S: Shape, const W: usize>(sh: S, e: &[[f64; W]], g: usize, i: usize) -
     a
 }
 
-/// Writes [`range_sums`] of lanes `g..g + SUM_LANES` into accumulators.
+/// Writes [`range_sums`] of lanes `g..g + G` into accumulators.
 #[allow(clippy::type_complexity)]
 #[inline(always)]
-fn store<const W: usize>(
+fn store<const W: usize, const G: usize>(
     l1: &mut [[f64; W]; 4],
     l2: &mut [[f64; W]; 4],
     max: &mut [f64; W],
     g: usize,
-    (s, sq, mx): (
-        [[f64; SUM_LANES]; 4],
-        [[f64; SUM_LANES]; 4],
-        [f64; SUM_LANES],
-    ),
+    (s, sq, mx): ([[f64; G]; 4], [[f64; G]; 4], [f64; G]),
 ) {
     for q in 0..4 {
-        l1[q][g..g + SUM_LANES].copy_from_slice(&s[q]);
-        l2[q][g..g + SUM_LANES].copy_from_slice(&sq[q]);
+        l1[q][g..g + G].copy_from_slice(&s[q]);
+        l2[q][g..g + G].copy_from_slice(&sq[q]);
     }
-    max[g..g + SUM_LANES].copy_from_slice(&mx);
+    max[g..g + G].copy_from_slice(&mx);
 }
 
 /// One lane's norm sums of a part of a trial (see [`LaneBlock::sums`]).
@@ -195,10 +216,11 @@ pub(crate) struct LaneSums {
 pub(crate) struct LaneBlock<const W: usize> {
     /// Inputs u_k (N r rows); trial k's pass replaces them with u_{k+1}.
     pub(crate) u: Vec<[f64; W]>,
-    /// Errors of trials k-1, k and k+1 (N m rows each).
-    e_prev: Vec<[f64; W]>,
-    e_cur: Vec<[f64; W]>,
-    /// The trial just computed.
+    /// The errors of the trial before `e_new` (N m rows). A pass reads e_{k-1}(i + lam) from it
+    /// and then writes e_{k+1}(i) over row i, which it has already read: the stores go to lines
+    /// just loaded (still in L1), where a third buffer's stores missed L1 on every line.
+    e_old: Vec<[f64; W]>,
+    /// The trial just computed (N m rows).
     pub(crate) e_new: Vec<[f64; W]>,
     /// The reference term r = yd - O x0 (N m rows), constant over the trials.
     pub(crate) r: Vec<[f64; W]>,
@@ -217,8 +239,7 @@ impl<const W: usize> LaneBlock<W> {
         let rows = |k: usize| vec![[0.0; W]; k];
         Self {
             u: rows(n_samples * r),
-            e_prev: rows(n_samples * m),
-            e_cur: rows(n_samples * m),
+            e_old: rows(n_samples * m),
             e_new: rows(n_samples * m),
             r: rows(n_samples * m),
             ld1: rows(r * m),
@@ -244,8 +265,8 @@ impl<const W: usize> LaneBlock<W> {
             l,
             [
                 &mut self.u,
-                &mut self.e_prev,
-                &mut self.e_cur,
+                &mut self.e_old,
+                &mut self.e_new,
                 &mut self.r,
                 &mut self.ld1,
                 &mut self.k1,
@@ -266,12 +287,6 @@ impl<const W: usize> LaneBlock<W> {
                 &mut self.kd,
             ],
         );
-    }
-
-    /// e_{k-1} <- e_k <- e_{k+1}, before the next trial.
-    pub(crate) fn rotate(&mut self) {
-        std::mem::swap(&mut self.e_prev, &mut self.e_cur);
-        std::mem::swap(&mut self.e_cur, &mut self.e_new);
     }
 
     /// Lane `l`'s norm sums of the trial just computed over all samples or (`controllable`)
@@ -366,10 +381,48 @@ fn next<S: Shape, const W: usize>(
     law: LaneLaw,
     small: &mut [[f64; W]],
 ) {
+    let prev = match (law.use_prev, law.prev_is_cur) {
+        (false, _) => PREV_NONE,
+        (true, false) => PREV_OLD,
+        (true, true) => PREV_CUR,
+    };
+    match (prev, law.has_kd) {
+        (PREV_NONE, false) => next_with::<S, W, PREV_NONE, false>(sh, k, blk, law, small),
+        (PREV_OLD, false) => next_with::<S, W, PREV_OLD, false>(sh, k, blk, law, small),
+        (PREV_CUR, false) => next_with::<S, W, PREV_CUR, false>(sh, k, blk, law, small),
+        (PREV_NONE, true) => next_with::<S, W, PREV_NONE, true>(sh, k, blk, law, small),
+        (PREV_OLD, true) => next_with::<S, W, PREV_OLD, true>(sh, k, blk, law, small),
+        (_, true) => next_with::<S, W, PREV_CUR, true>(sh, k, blk, law, small),
+        (_, false) => unreachable!("prev is one of the three PREV_ constants"),
+    }
+}
+
+/// No Ld1 e_{k-1} term (`law.use_prev` false).
+const PREV_NONE: u8 = 0;
+/// The Ld1 e_{k-1} term reads the block's `e_old`.
+const PREV_OLD: u8 = 1;
+/// The Ld1 e_{k-1} term reads e_k (`law.prev_is_cur`).
+const PREV_CUR: u8 = 2;
+
+/// [`next`] with the law's switches as constants (`PREV`, one of the `PREV_` constants, and
+/// `KD`, `law.has_kd`), so the sample loop tests neither. The samples i < N - lam form w from
+/// the errors at i + lam; the last lam samples have no such errors and take w = u_k. The new
+/// errors overwrite `e_old` row by row (row i after row i + lam >= i was read), and the two
+/// error buffers swap at the end, so `e_new` then holds e_{k+1} and `e_old` e_k.
+#[inline(always)]
+fn next_with<S: Shape, const W: usize, const PREV: u8, const KD: bool>(
+    sh: S,
+    k: &Coefficients,
+    blk: &mut LaneBlock<W>,
+    law: LaneLaw,
+    small: &mut [[f64; W]],
+) {
     let zero = [0.0; W];
     let n = blk.n_samples;
     let (m, ni) = (sh.m(), sh.r());
     let lam = law.lam;
+    let mut buf = [0.0; LOCAL_COEFFICIENTS];
+    let k = k.local(sh, &mut buf);
     let (step_rows, w) = small.split_at_mut(2 * sh.n() + 2 * m + ni);
     let w = &mut w[..ni];
     let mut rows = StepRows::split(sh, step_rows);
@@ -377,8 +430,7 @@ fn next<S: Shape, const W: usize>(
     blk.acc = NormAcc::new();
     let LaneBlock {
         u,
-        e_prev,
-        e_cur,
+        e_old,
         e_new,
         r,
         ld1,
@@ -387,58 +439,79 @@ fn next<S: Shape, const W: usize>(
         acc,
         ..
     } = blk;
-    let eprev: &[[f64; W]] = if law.prev_is_cur { e_cur } else { e_prev };
     let (ld1, k1, kd) = (&ld1[..ni * m], &k1[..ni * m], &kd[..ni * m]);
+    let learned = n.saturating_sub(lam);
+    let (u, r) = (&mut u[..n * ni], &r[..n * m]);
+    // e_k, and the buffer holding e_{k-1} that receives e_{k+1}.
+    let (e_cur, out) = (&e_new[..n * m], &mut e_old[..n * m]);
     // The input sum lives in a local (registers), not in `acc`, through the sample loop.
     let mut u_sum = zero;
-    for i in 0..n {
+    let mut samples = u.chunks_exact_mut(ni).zip(r.chunks_exact(m)).enumerate();
+    for (i, (ui, ri)) in samples.by_ref().take(learned) {
         // w(i) = u_k(i) + the learning terms, formed in locals.
+        let src = i + lam;
+        let ec = &e_cur[src * m..(src + 1) * m];
         for kk in 0..ni {
-            let mut wk = u[i * ni + kk];
-            if i + lam < n {
-                let src = i + lam;
-                let ec = &e_cur[src * m..(src + 1) * m];
-                let ep = &eprev[src * m..(src + 1) * m];
-                let row = kk * m;
+            let mut wk = ui[kk];
+            let row = kk * m;
+            for a in 0..m {
+                wk = fused(&wk, &k1[row + a], &ec[a]);
+            }
+            if PREV != PREV_NONE {
+                let ep = if PREV == PREV_OLD {
+                    &out[src * m..]
+                } else {
+                    ec
+                };
                 for a in 0..m {
-                    wk = fused(&wk, &k1[row + a], &ec[a]);
+                    wk = fused(&wk, &ld1[row + a], &ep[a]);
                 }
-                if law.use_prev {
-                    for a in 0..m {
-                        wk = fused(&wk, &ld1[row + a], &ep[a]);
-                    }
-                }
-                if law.has_kd {
-                    for a in 0..m {
-                        let before = if src > 0 {
-                            e_cur[(src - 1) * m + a]
-                        } else {
-                            zero
-                        };
-                        wk = fused(&wk, &kd[row + a], &sub(&ec[a], &before));
-                    }
+            }
+            if KD {
+                for a in 0..m {
+                    let before = if src > 0 {
+                        e_cur[(src - 1) * m + a]
+                    } else {
+                        zero
+                    };
+                    wk = fused(&wk, &kd[row + a], &sub(&ec[a], &before));
                 }
             }
             w[kk] = wk;
         }
-        step(
-            sh,
-            k,
-            Mode::Closed,
-            true,
-            true,
-            w,
-            &r[i * m..(i + 1) * m],
-            &mut rows,
-        );
-        e_new[i * m..(i + 1) * m].copy_from_slice(rows.ev);
-        for kk in 0..ni {
-            u[i * ni + kk] = rows.u[kk];
-            u_sum = add(&u_sum, &rows.u[kk]);
-        }
+        let ei = &mut out[i * m..(i + 1) * m];
+        advance(sh, &k, w, ri, &mut rows, ei, ui, &mut u_sum);
+    }
+    for (i, (ui, ri)) in samples {
+        w.copy_from_slice(ui);
+        let ei = &mut out[i * m..(i + 1) * m];
+        advance(sh, &k, w, ri, &mut rows, ei, ui, &mut u_sum);
     }
     acc.u_sum = u_sum;
-    acc.add_trial(sh, &e_new[..n * m], n, lam);
+    acc.add_trial(sh, out, n, lam);
+    std::mem::swap(e_old, e_new);
+}
+
+/// One sample of [`next`] from its learning input `w`: the closed-loop step, then e(i) into
+/// `ei`, u_{k+1}(i) into `ui` and onto the input sum.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn advance<S: Shape, const W: usize>(
+    sh: S,
+    k: &StepCoefficients<'_>,
+    w: &[[f64; W]],
+    ri: &[[f64; W]],
+    rows: &mut StepRows<'_, W>,
+    ei: &mut [[f64; W]],
+    ui: &mut [[f64; W]],
+    u_sum: &mut [f64; W],
+) {
+    step(sh, k, Mode::Closed, true, true, w, ri, rows);
+    ei.copy_from_slice(rows.ev);
+    for (uk, new) in ui[..sh.r()].iter_mut().zip(rows.u.iter()) {
+        *uk = *new;
+        *u_sum = add(u_sum, new);
+    }
 }
 
 /// `a + b` in every lane.
@@ -545,7 +618,7 @@ impl StateSpaceLanes {
         dispatch(self.isa, &self.k, blk, Which::First { lam })
     }
 
-    /// The next trial of a lane block (after [`LaneBlock::rotate`]): e_{k+1} into `e_new`,
+    /// The next trial of a lane block: e_{k+1} into `e_new` (e_k moves to the block's older buffer),
     /// u_{k+1} into `u`, norm sums and input check.
     pub(crate) fn lane_next<const W: usize>(&self, blk: &mut LaneBlock<W>, law: LaneLaw) {
         dispatch(self.isa, &self.k, blk, Which::Next(law))
