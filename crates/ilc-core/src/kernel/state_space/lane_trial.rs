@@ -386,15 +386,7 @@ fn next<S: Shape, const W: usize>(
         (true, false) => PREV_OLD,
         (true, true) => PREV_CUR,
     };
-    match (prev, law.has_kd) {
-        (PREV_NONE, false) => next_with::<S, W, PREV_NONE, false>(sh, k, blk, law, small),
-        (PREV_OLD, false) => next_with::<S, W, PREV_OLD, false>(sh, k, blk, law, small),
-        (PREV_CUR, false) => next_with::<S, W, PREV_CUR, false>(sh, k, blk, law, small),
-        (PREV_NONE, true) => next_with::<S, W, PREV_NONE, true>(sh, k, blk, law, small),
-        (PREV_OLD, true) => next_with::<S, W, PREV_OLD, true>(sh, k, blk, law, small),
-        (_, true) => next_with::<S, W, PREV_CUR, true>(sh, k, blk, law, small),
-        (_, false) => unreachable!("prev is one of the three PREV_ constants"),
-    }
+    next_with(sh, k, blk, law, prev, small)
 }
 
 /// No Ld1 e_{k-1} term (`law.use_prev` false).
@@ -404,17 +396,20 @@ const PREV_OLD: u8 = 1;
 /// The Ld1 e_{k-1} term reads e_k (`law.prev_is_cur`).
 const PREV_CUR: u8 = 2;
 
-/// [`next`] with the law's switches as constants (`PREV`, one of the `PREV_` constants, and
-/// `KD`, `law.has_kd`), so the sample loop tests neither. The samples i < N - lam form w from
+/// [`next`] with the source of its Ld1 term resolved (`prev`, one of the `PREV_` constants).
+/// The switches stay run-time tests in the sample loop (they never change within a pass, so
+/// they predict perfectly): making them constants multiplied the monomorphised copies of this
+/// loop by six and the crate's release build time by seven. The samples i < N - lam form w from
 /// the errors at i + lam; the last lam samples have no such errors and take w = u_k. The new
 /// errors overwrite `e_old` row by row (row i after row i + lam >= i was read), and the two
 /// error buffers swap at the end, so `e_new` then holds e_{k+1} and `e_old` e_k.
 #[inline(always)]
-fn next_with<S: Shape, const W: usize, const PREV: u8, const KD: bool>(
+fn next_with<S: Shape, const W: usize>(
     sh: S,
     k: &Coefficients,
     blk: &mut LaneBlock<W>,
     law: LaneLaw,
+    prev: u8,
     small: &mut [[f64; W]],
 ) {
     let zero = [0.0; W];
@@ -457,8 +452,8 @@ fn next_with<S: Shape, const W: usize, const PREV: u8, const KD: bool>(
             for a in 0..m {
                 wk = fused(&wk, &k1[row + a], &ec[a]);
             }
-            if PREV != PREV_NONE {
-                let ep = if PREV == PREV_OLD {
+            if prev != PREV_NONE {
+                let ep = if prev == PREV_OLD {
                     &out[src * m..]
                 } else {
                     ec
@@ -467,7 +462,7 @@ fn next_with<S: Shape, const W: usize, const PREV: u8, const KD: bool>(
                     wk = fused(&wk, &ld1[row + a], &ep[a]);
                 }
             }
-            if KD {
+            if law.has_kd {
                 for a in 0..m {
                     let before = if src > 0 {
                         e_cur[(src - 1) * m + a]
