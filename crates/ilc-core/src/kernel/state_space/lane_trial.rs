@@ -373,43 +373,18 @@ fn first<S: Shape, const W: usize>(
 /// Trial k + 1 >= 2 of a block, one pass over the samples (see the module docs):
 /// w = u_k + K1 e_k + Ld1 e_{k-1} + Kd Δe_k (shifted by lam, fused multiply-adds from u_k),
 /// then the closed loop from [w; r] gives e_{k+1} and u_{k+1} = w + K2 e_{k+1}, then the norms.
+/// The samples i < N - lam form w from the errors at i + lam; the last lam samples have no such
+/// errors and take w = u_k. The new errors overwrite `e_old` row by row (row i after row
+/// i + lam >= i was read), and the two error buffers swap at the end, so `e_new` then holds
+/// e_{k+1} and `e_old` e_k. The law's switches stay run-time tests (they never change within a
+/// pass, so they predict perfectly): as constants they multiplied the monomorphised copies of
+/// this loop by six and the crate's release build time by seven, for no speed.
 #[inline(always)]
 fn next<S: Shape, const W: usize>(
     sh: S,
     k: &Coefficients,
     blk: &mut LaneBlock<W>,
     law: LaneLaw,
-    small: &mut [[f64; W]],
-) {
-    let prev = match (law.use_prev, law.prev_is_cur) {
-        (false, _) => PREV_NONE,
-        (true, false) => PREV_OLD,
-        (true, true) => PREV_CUR,
-    };
-    next_with(sh, k, blk, law, prev, small)
-}
-
-/// No Ld1 e_{k-1} term (`law.use_prev` false).
-const PREV_NONE: u8 = 0;
-/// The Ld1 e_{k-1} term reads the block's `e_old`.
-const PREV_OLD: u8 = 1;
-/// The Ld1 e_{k-1} term reads e_k (`law.prev_is_cur`).
-const PREV_CUR: u8 = 2;
-
-/// [`next`] with the source of its Ld1 term resolved (`prev`, one of the `PREV_` constants).
-/// The switches stay run-time tests in the sample loop (they never change within a pass, so
-/// they predict perfectly): making them constants multiplied the monomorphised copies of this
-/// loop by six and the crate's release build time by seven. The samples i < N - lam form w from
-/// the errors at i + lam; the last lam samples have no such errors and take w = u_k. The new
-/// errors overwrite `e_old` row by row (row i after row i + lam >= i was read), and the two
-/// error buffers swap at the end, so `e_new` then holds e_{k+1} and `e_old` e_k.
-#[inline(always)]
-fn next_with<S: Shape, const W: usize>(
-    sh: S,
-    k: &Coefficients,
-    blk: &mut LaneBlock<W>,
-    law: LaneLaw,
-    prev: u8,
     small: &mut [[f64; W]],
 ) {
     let zero = [0.0; W];
@@ -452,12 +427,8 @@ fn next_with<S: Shape, const W: usize>(
             for a in 0..m {
                 wk = fused(&wk, &k1[row + a], &ec[a]);
             }
-            if prev != PREV_NONE {
-                let ep = if prev == PREV_OLD {
-                    &out[src * m..]
-                } else {
-                    ec
-                };
+            if law.use_prev {
+                let ep = if law.prev_is_cur { ec } else { &out[src * m..] };
                 for a in 0..m {
                     wk = fused(&wk, &ld1[row + a], &ep[a]);
                 }
