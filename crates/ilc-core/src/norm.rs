@@ -246,7 +246,10 @@ fn lp_of<I: Iterator<Item = f64> + Clone>(a: I, dt: f64, p: f64) -> f64 {
         return big;
     }
     let s = sum4(a.map(|x| pow_p(x / big, p, ip, half)));
-    big * (s * dt).powf(1.0 / p)
+    // The root as the direct sums take it (sqrt for p = 2): `powf(y, 0.5)` was rewritten to sqrt
+    // or not depending on whether the compiler saw p, so the same sums could differ by an ulp
+    // between two callers.
+    big * lp_root(s, dt, p)
 }
 
 /// max_j |f_j(t_i)| at sample i; NaN when any component is NaN.
@@ -283,6 +286,17 @@ pub fn lambda_norm(f: &[f64], m: usize, dt: f64, lambda: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_sup_of_no_samples_is_positive_zero() {
+        // The lane path returns +0 for the sup over no uncontrollable samples (lead 0) without
+        // calling eval_maxima; this is what eval_maxima gives.
+        for norm in [Norm::Sup, Norm::Lp(f64::INFINITY)] {
+            for dt in [1e-3, 0.01, 1.0] {
+                assert_eq!(norm.eval_maxima(&[], dt).to_bits(), 0.0_f64.to_bits());
+            }
+        }
+    }
 
     /// The eight-way slice maximum is bit for bit the serial one, NaN included, for every length.
     #[test]
