@@ -84,11 +84,12 @@ pub struct JobResult {
 }
 
 /// What the executor reports while it runs; the progress display and the results sink both
-/// consume these.
+/// consume these. `R` is what a finished job is reported as: its [`JobResult`] for
+/// [`Executor::run`], the mapped value for [`Executor::run_mapped`].
 #[derive(Debug)]
-pub enum Event {
+pub enum Event<R = Box<JobResult>> {
     /// A job finished (in plan order within its chunk; chunks in plan order).
-    JobDone(Box<JobResult>),
+    JobDone(R),
     /// A chunk of jobs finished; every job of it has been reported.
     ChunkDone {
         /// Jobs in the chunk.
@@ -237,16 +238,37 @@ impl<'s> Executor<'s> {
         jobs: I,
         done: impl Fn(&Job) -> bool + Send,
         stop: &AtomicBool,
-        mut on_event: F,
+        on_event: F,
     ) -> Result<RunStats, E>
     where
         I: Iterator<Item = Job> + Send,
         F: FnMut(Event) -> Result<(), E>,
     {
+        self.run_mapped(jobs, done, stop, Box::new, on_event)
+    }
+
+    /// [`Executor::run`], with every result passed through `map` before it is reported, on the
+    /// worker thread that ran the job (a job rejected before it could run, on the thread that
+    /// runs the chunks): what the caller makes of a result (a results row, say) is then made in
+    /// parallel, and what the result holds is freed by the thread that allocated it.
+    pub fn run_mapped<I, M, R, F, E>(
+        &self,
+        jobs: I,
+        done: impl Fn(&Job) -> bool + Send,
+        stop: &AtomicBool,
+        map: M,
+        mut on_event: F,
+    ) -> Result<RunStats, E>
+    where
+        I: Iterator<Item = Job> + Send,
+        M: Fn(JobResult) -> R + Sync,
+        R: Send,
+        F: FnMut(Event<R>) -> Result<(), E>,
+    {
         let mut stats = RunStats::default();
         let mut skipped = 0u64;
         let result = std::thread::scope(|scope| {
-            let (tx, rx) = sync_channel::<(Vec<Vec<JobResult>>, usize)>(2);
+            let (tx, rx) = sync_channel::<(Vec<Vec<(u64, R)>>, usize)>(2);
             // The planner pulls chunks from the plan on its own thread, one chunk ahead of the
             // runner, so planning the next chunk overlaps running this one.
             let (chunk_tx, chunk_rx) = sync_channel::<Vec<Job>>(1);
@@ -257,6 +279,26 @@ impl<'s> Executor<'s> {
                 // The first chunks are smaller (1/8, 1/4, 1/2 of the budget) so the workers
                 // start early; the ramp depends only on the plan, never on timing.
                 let mut ramp = 8.0;
+                // A job's estimated work depends on its plant point, sampling, run and
+                // perturbation settings, and the plan lists the jobs of one plant case together:
+                // the last job's estimate is nearly always the next one's. (The cached job keeps
+                // what it points to alive, so no other value can reuse those addresses.)
+                let mut last: Option<(Job, f64)> = None;
+                let mut work_of = |job: &Job| match &last {
+                    Some((j, w))
+                        if Arc::ptr_eq(&j.plant, &job.plant)
+                            && j.sampling == job.sampling
+                            && Arc::ptr_eq(&j.run, &job.run)
+                            && Arc::ptr_eq(&j.perturbation, &job.perturbation) =>
+                    {
+                        *w
+                    }
+                    _ => {
+                        let w = job_work(job, self.study.kernel, &self.study.output);
+                        last = Some((job.clone(), w));
+                        w
+                    }
+                };
                 loop {
                     if stop.load(Ordering::SeqCst) {
                         return skipped;
@@ -269,7 +311,7 @@ impl<'s> Executor<'s> {
                             skipped += 1;
                             continue;
                         }
-                        work += job_work(&job, self.study.kernel, &self.study.output);
+                        work += work_of(&job);
                         chunk.push(job);
                         if chunk.len() >= cap || work * ramp >= budget {
                             break;
@@ -281,12 +323,13 @@ impl<'s> Executor<'s> {
                     ramp = (ramp / 2.0).max(1.0);
                 }
             });
+            let map = &map;
             let producer = scope.spawn(move || {
                 for chunk in chunk_rx.iter() {
                     if stop.load(Ordering::SeqCst) {
                         return true;
                     }
-                    let out = self.run_chunk(chunk);
+                    let out = self.run_chunk(chunk, map);
                     if tx.send(out).is_err() {
                         return true;
                     }
@@ -298,7 +341,7 @@ impl<'s> Executor<'s> {
                 let results = PlanOrder::new(lists);
                 let n = results.len();
                 for r in results {
-                    if let Err(e) = on_event(Event::JobDone(Box::new(r))) {
+                    if let Err(e) = on_event(Event::JobDone(r)) {
                         outcome = Err(e);
                         break;
                     }
@@ -323,15 +366,20 @@ impl<'s> Executor<'s> {
         result.map(|()| stats)
     }
 
-    /// Runs one chunk; returns its results, as lists each in plan order (see [`PlanOrder`]), and
-    /// the number of batches.
+    /// Runs one chunk; returns its results (plan index, mapped result), as lists each in plan
+    /// order (see [`PlanOrder`]), and the number of batches.
     ///
     /// The jobs of a chunk that share an operator are cut, in plan order, into batches of
     /// `batch_jobs`; groups in first-appearance order, so the batches are deterministic. Every
     /// vector is allocated at its final size and each job is moved into its batch once: a chunk's
     /// jobs and results are megabytes, and fresh memory (page faults) was a good part of a
     /// short run's time.
-    fn run_chunk(&self, chunk: Vec<Job>) -> (Vec<Vec<JobResult>>, usize) {
+    fn run_chunk<M, R>(&self, chunk: Vec<Job>, map: &M) -> (Vec<Vec<(u64, R)>>, usize)
+    where
+        M: Fn(JobResult) -> R + Sync,
+        R: Send,
+    {
+        let mapped = |r: JobResult| (r.job.index, map(r));
         // Converting the gains is per job and independent: on the workers.
         let prepared: Vec<Prepared> = self
             .pool
@@ -371,20 +419,20 @@ impl<'s> Executor<'s> {
                 }
                 None => {
                     let msg = p.law.err().map(|e| e.to_string()).unwrap_or_default();
-                    rejected.push(failed(
+                    rejected.push(mapped(failed(
                         p.job,
                         Termination::InvalidInput(core_error(&msg)),
                         msg,
-                    ));
+                    )));
                 }
             }
         }
         let n_batches = batches.len();
         let study = self.study;
-        let mut lists: Vec<Vec<JobResult>> = self.pool.install(|| {
+        let mut lists: Vec<Vec<(u64, R)>> = self.pool.install(|| {
             batches
                 .into_par_iter()
-                .map(|b| self.run_batch(study, b))
+                .map(|b| self.run_batch(study, b).into_iter().map(mapped).collect())
                 .collect()
         });
         lists.push(rejected);
@@ -546,22 +594,22 @@ impl<'s> Executor<'s> {
 
 /// The results of a chunk in plan order: a merge, by plan index, of lists that are each in plan
 /// order (a chunk's batches and its rejected jobs), through a heap of the lists' next indices.
-struct PlanOrder {
-    lists: Vec<std::vec::IntoIter<JobResult>>,
+struct PlanOrder<R> {
+    lists: Vec<std::vec::IntoIter<(u64, R)>>,
     /// (plan index of a list's next result, the list), smallest first.
     heads: BinaryHeap<Reverse<(u64, usize)>>,
-    /// The next result of each list in `heads`.
-    next: Vec<Option<JobResult>>,
+    /// The next (plan index, result) of each list in `heads`.
+    next: Vec<Option<(u64, R)>>,
     len: usize,
 }
 
-impl PlanOrder {
-    fn new(lists: Vec<Vec<JobResult>>) -> Self {
+impl<R> PlanOrder<R> {
+    fn new(lists: Vec<Vec<(u64, R)>>) -> Self {
         let len = lists.iter().map(Vec::len).sum();
         let mut lists: Vec<_> = lists.into_iter().map(Vec::into_iter).collect();
-        let next: Vec<Option<JobResult>> = lists.iter_mut().map(Iterator::next).collect();
+        let next: Vec<Option<(u64, R)>> = lists.iter_mut().map(Iterator::next).collect();
         let heads = (next.iter().enumerate())
-            .filter_map(|(i, r)| r.as_ref().map(|r| Reverse((r.job.index, i))))
+            .filter_map(|(i, r)| r.as_ref().map(|(index, _)| Reverse((*index, i))))
             .collect();
         Self {
             lists,
@@ -576,17 +624,17 @@ impl PlanOrder {
     }
 }
 
-impl Iterator for PlanOrder {
-    type Item = JobResult;
+impl<R> Iterator for PlanOrder<R> {
+    type Item = R;
 
-    fn next(&mut self) -> Option<JobResult> {
+    fn next(&mut self) -> Option<R> {
         let Reverse((_, i)) = self.heads.pop()?;
         let r = std::mem::replace(&mut self.next[i], self.lists[i].next());
-        if let Some(n) = &self.next[i] {
-            self.heads.push(Reverse((n.job.index, i)));
+        if let Some((index, _)) = &self.next[i] {
+            self.heads.push(Reverse((*index, i)));
         }
         self.len -= 1;
-        r
+        r.map(|(_, r)| r)
     }
 }
 

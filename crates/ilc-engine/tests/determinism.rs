@@ -149,6 +149,53 @@ fn identical_for_any_threads_batch_width_chunk_and_shards() {
 }
 
 #[test]
+fn mapped_results_are_made_on_the_workers_and_reported_in_plan_order() {
+    let study = study();
+    let options = EngineOptions {
+        threads: 2,
+        chunk_jobs: 7,
+        batch_jobs: 3,
+        ..EngineOptions::default()
+    };
+    let base = run(&study, options.clone(), None);
+    let exec = Executor::new(&study, options).unwrap();
+    let mut mapped = Vec::new();
+    let stats = exec
+        .run_mapped(
+            study.jobs(),
+            |_| false,
+            &AtomicBool::new(false),
+            |r| {
+                let mut o = r.outcome.clone();
+                o.kernel = "";
+                let thread = std::thread::current().name().map(str::to_string);
+                (
+                    (r.job.index, r.job.key.0, format!("{o:?} {:?}", r.error)),
+                    thread,
+                )
+            },
+            |ev| {
+                if let Event::JobDone(m) = ev {
+                    mapped.push(m);
+                }
+                Ok::<(), ()>(())
+            },
+        )
+        .unwrap();
+    assert_eq!(stats.jobs as usize, base.len());
+    let (rows, threads): (Vec<_>, Vec<_>) = mapped.into_iter().unzip();
+    // The same results as `run`, in the same (plan) order.
+    assert_eq!(rows, base);
+    // Every job of this study runs (ill-posed ones fail in the operator build, on a worker).
+    for t in &threads {
+        assert!(
+            t.as_deref().is_some_and(|n| n.starts_with("ilc-worker-")),
+            "mapped on {t:?}"
+        );
+    }
+}
+
+#[test]
 fn ill_posed_jobs_are_rows_not_panics() {
     let study = study();
     let exec = Executor::new(&study, EngineOptions::default()).unwrap();
