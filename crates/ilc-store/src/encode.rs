@@ -1,6 +1,7 @@
 //! Rows → Arrow record batches, column by column in schema order. Each table's encoder is the only place
 //! that maps record fields onto its columns.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use arrow_array::types::Int32Type;
@@ -27,11 +28,36 @@ fn batch(table: Table, schema: &SchemaRef, columns: Vec<ArrayRef>) -> Result<Rec
 }
 
 fn dict<'a>(values: impl Iterator<Item = &'a str>) -> ArrayRef {
-    Arc::new(values.collect::<DictionaryArray<Int32Type>>())
+    opt_dict(values.map(Some))
 }
 
+/// A dictionary column of `values` (dictionary in first-appearance order, as Arrow's builder
+/// makes it). The values of a jobs batch are mostly runs of one plant, reference or law: a
+/// value equal to the previous row's reuses its index without hashing.
 fn opt_dict<'a>(values: impl Iterator<Item = Option<&'a str>>) -> ArrayRef {
-    Arc::new(values.collect::<DictionaryArray<Int32Type>>())
+    let mut index: HashMap<&str, i32> = HashMap::new();
+    let mut dictionary: Vec<&str> = Vec::new();
+    let mut last: Option<(&str, i32)> = None;
+    let keys: Int32Array = values
+        .map(|v| {
+            let v = v?;
+            if let Some((text, k)) = last {
+                if text == v {
+                    return Some(k);
+                }
+            }
+            // A batch has at most i32::MAX rows, so at most that many distinct values.
+            let k = *index.entry(v).or_insert_with(|| {
+                dictionary.push(v);
+                (dictionary.len() - 1) as i32
+            });
+            last = Some((v, k));
+            Some(k)
+        })
+        .collect();
+    let values = Arc::new(StringArray::from(dictionary));
+    // The keys index `dictionary`, which holds every value they were made from.
+    Arc::new(DictionaryArray::<Int32Type>::new(keys, values))
 }
 
 fn f64s(values: impl Iterator<Item = Option<f64>>) -> ArrayRef {
@@ -262,6 +288,46 @@ mod tests {
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     use parquet::arrow::ArrowWriter;
     use parquet::file::properties::WriterProperties;
+
+    /// The dictionary columns are the ones Arrow's builder makes (same values in the same order,
+    /// same keys, same nulls), whatever the runs and repeats.
+    #[test]
+    fn dictionary_columns_equal_arrows_builder() {
+        let cases: [&[Option<&str>]; 5] = [
+            &[],
+            &[None, None],
+            &[
+                Some("a"),
+                Some("a"),
+                Some("b"),
+                Some("a"),
+                None,
+                Some("b"),
+                Some("c"),
+            ],
+            &[
+                Some(""),
+                None,
+                Some(""),
+                Some("x"),
+                Some("x"),
+                None,
+                Some(""),
+            ],
+            &[Some("e3"); 9],
+        ];
+        for values in cases {
+            let ours = opt_dict(values.iter().copied());
+            let arrows: DictionaryArray<Int32Type> = values.iter().copied().collect();
+            let ours = ours.as_dictionary::<Int32Type>();
+            assert_eq!(ours.keys(), arrows.keys(), "{values:?}");
+            assert_eq!(
+                ours.values().as_string::<i32>(),
+                arrows.values().as_string::<i32>(),
+                "{values:?}"
+            );
+        }
+    }
 
     /// Parquet bytes of `batch` written under the file schema `schema` (zstd, dictionaries on).
     fn parquet_bytes(schema: &SchemaRef, batch: &RecordBatch) -> Vec<u8> {

@@ -102,6 +102,11 @@ fn properties(
         .set_created_by(format!("ilc-sweep {}", meta.tool_version))
         .set_key_value_metadata(Some(kv))
         .set_sorting_columns(Some(sorting));
+    // A job's key is unique in the jobs table: a dictionary of it would be as large as the
+    // column, built for nothing (the curves and signals tables repeat it on every row).
+    if table == Table::Jobs {
+        builder = builder.set_column_dictionary_enabled(ColumnPath::from("job_key"), false);
+    }
     // Measured values (norms, bounds, signals) almost never repeat: a dictionary for them is
     // built, then abandoned for plain encoding, on every page. Plain from the start.
     // The curves table's error norms are the bulk of a run's bytes and are incompressible

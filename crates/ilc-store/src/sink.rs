@@ -340,9 +340,17 @@ pub(crate) fn write_planned(
     threads: usize,
 ) -> Result<Vec<StagedPart>> {
     let count = planned.len();
-    // Stable: equal sizes keep their planned order.
+    // Longest tasks first, so the last one to finish is short. A jobs row group (some 45
+    // columns, most of them compressed or dictionary-encoded) takes longer than a curves or
+    // signals row group of the same size (a few columns, mostly plain floats): the jobs part goes
+    // first, then the others, largest first. Stable: equal sizes keep their planned order.
     let mut planned: Vec<(usize, PlannedPart<'_>)> = planned.into_iter().enumerate().collect();
-    planned.sort_by_key(|(_, p)| std::cmp::Reverse(p.group_rows.iter().sum::<u64>()));
+    planned.sort_by_key(|(_, p)| {
+        (
+            p.table != Table::Jobs,
+            std::cmp::Reverse(p.group_rows.iter().sum::<u64>()),
+        )
+    });
     let mut files = Vec::with_capacity(count);
     let mut tasks: Vec<RowGroupTask<'_>> = Vec::new();
     for (position, p) in planned {
