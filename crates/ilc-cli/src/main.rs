@@ -19,6 +19,24 @@ use crate::exit::{classify, Exit};
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// `mi_option_purge_delay` in mimalloc 3's `mimalloc.h` (the sys crate names the options of
+/// mimalloc 2, where this one is also number 15).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Memory a run frees is kept for reuse instead of being returned to the OS: a run frees and
+/// reallocates the same few tens of MB chunk after chunk (jobs, results, a commit's buffers), and
+/// mimalloc's purges (about 90 MB per bench-e3 run) made the kernel zero every page again on its
+/// next use. The resident size stays at the run's peak, which the chunked pipeline bounds.
+/// `MIMALLOC_PURGE_DELAY` in the environment (milliseconds) still sets mimalloc's own choice.
+fn keep_freed_memory() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
+        return;
+    }
+    // SAFETY: mi_option_set only stores the option's value; any option and value may be set at
+    // any time.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+}
+
 /// Large parameter studies of iterative learning control.
 #[derive(Debug, Parser)]
 #[command(name = "ilc-sweep", version, about, long_about = None)]
@@ -52,6 +70,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    keep_freed_memory();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -94,4 +113,30 @@ fn render(err: &anyhow::Error) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn purge_delay() -> std::os::raw::c_long {
+        // SAFETY: mi_option_get only reads the option's value.
+        unsafe { libmimalloc_sys::mi_option_get(MI_OPTION_PURGE_DELAY) }
+    }
+
+    /// The purge delay is switched off, unless `MIMALLOC_PURGE_DELAY` asks for mimalloc's own
+    /// choice. (One test: both halves change this process's environment and allocator.)
+    #[test]
+    fn freed_memory_is_kept_unless_the_environment_says_otherwise() {
+        let before = purge_delay();
+        assert_ne!(before, -1, "mimalloc's default keeps nothing");
+        // SAFETY: no other test of this binary reads or writes the environment.
+        unsafe { std::env::set_var("MIMALLOC_PURGE_DELAY", "1000") };
+        keep_freed_memory();
+        assert_eq!(purge_delay(), before);
+        // SAFETY: as above.
+        unsafe { std::env::remove_var("MIMALLOC_PURGE_DELAY") };
+        keep_freed_memory();
+        assert_eq!(purge_delay(), -1);
+    }
 }

@@ -39,30 +39,35 @@ fn small() -> PathBuf {
     fixture("small.toml")
 }
 
-/// `big.toml`; under an optimised build of the binary (`cargo test --release`) with trials eight
-/// times as long (N = 161 instead of 21), so that the interrupt and crash tests still find the run
-/// going after its first commit (the release binary runs the fixture in about 0.2 s). The job count
-/// and every table's row count stay those of the fixture.
+/// `big.toml` with longer trials, so that the interrupt and crash tests still find the run going
+/// after its first commit: N = 161 instead of 21 under the test profile (the binary then runs the
+/// fixture's N = 21 in about 0.2 s on two cores, and the N = 161 copy in about 1.2 s), N = 481 under
+/// an optimised build (`cargo test --release`: about 2 s). The job count and every table's row count
+/// stay those of the fixture.
 fn big() -> PathBuf {
-    static RELEASE_COPY: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    if cfg!(debug_assertions) {
-        return fixture("big.toml");
-    }
-    RELEASE_COPY
-        .get_or_init(|| {
-            let text = std::fs::read_to_string(fixture("big.toml")).unwrap();
-            let slower = text.replace("horizon = 1.0     # N = 21", "horizon = 8.0     # N = 161");
-            assert_ne!(
-                slower, text,
-                "big.toml's horizon line changed; update big()"
-            );
-            // One file per test process (nextest runs tests in parallel processes).
-            let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-                .join(format!("big-n161-{}.toml", std::process::id()));
-            std::fs::write(&path, slower).unwrap();
-            path
-        })
-        .clone()
+    static COPY: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    COPY.get_or_init(|| {
+        let text = std::fs::read_to_string(fixture("big.toml")).unwrap();
+        let (horizon, n) = if cfg!(debug_assertions) {
+            ("8.0", 161)
+        } else {
+            ("24.0", 481)
+        };
+        let slower = text.replace(
+            "horizon = 1.0     # N = 21",
+            &format!("horizon = {horizon}     # N = {n}"),
+        );
+        assert_ne!(
+            slower, text,
+            "big.toml's horizon line changed; update big()"
+        );
+        // One file per test process (nextest runs tests in parallel processes).
+        let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+            .join(format!("big-n{n}-{}.toml", std::process::id()));
+        std::fs::write(&path, slower).unwrap();
+        path
+    })
+    .clone()
 }
 
 /// Jobs of `small.toml`: 3 plant cases (regular, arm with kappa 7 and 9) x 11 gain points

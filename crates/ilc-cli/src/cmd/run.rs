@@ -179,23 +179,34 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         Some(s) => Box::new(study.jobs_in(s)),
     };
     let done_set = Arc::clone(&committed);
-    let stats = exec.run(
+    // Each result becomes its record on the worker that ran the job; this thread only counts and
+    // stores them.
+    let finished = |r: ilc_engine::JobResult| Finished {
+        index: r.job.index,
+        trials: r.outcome.trials_run as u64,
+        termination: r.outcome.termination.code(),
+        converged: r.outcome.converged,
+        diverged: r.outcome.diverged,
+        record: job_record(&study, layout, n_norms, r),
+    };
+    let stats = exec.run_mapped(
         jobs,
         move |job| done_set.contains(&job.key.0),
         &stop,
+        finished,
         |ev| -> anyhow::Result<()> {
             match ev {
                 Event::JobDone(r) => {
-                    trials += r.outcome.trials_run as u64;
-                    match r.outcome.termination.code() {
+                    trials += r.trials;
+                    match r.termination {
                         "invalid_input" => failed += 1,
                         "ill_posed" => ill_posed += 1,
                         _ => {}
                     }
-                    converged += r.outcome.converged as u64;
-                    diverged += r.outcome.diverged as u64;
-                    let index = r.job.index;
-                    match writer.push(job_record(&study, layout, n_norms, *r)) {
+                    converged += r.converged as u64;
+                    diverged += r.diverged as u64;
+                    let index = r.index;
+                    match writer.push(r.record) {
                         Err(ilc_store::StoreError::DuplicateJob { job_key }) => {
                             // Keep what finished before it, then refuse the study.
                             writer.commit()?;
@@ -254,6 +265,18 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
         return Ok(Exit::JobFailures);
     }
     Ok(Exit::Ok)
+}
+
+/// A finished job as the run loop takes it: the counts it adds to the summary and its record.
+struct Finished {
+    /// Plan index (for the message about a repeated job).
+    index: u64,
+    trials: u64,
+    /// [`ilc_core::Termination::code`].
+    termination: &'static str,
+    converged: bool,
+    diverged: bool,
+    record: ilc_store::JobRecord,
 }
 
 /// Why a study can plan one job twice although `check` accepts it, and the fix.
