@@ -289,8 +289,8 @@ mod tests {
 
     #[test]
     fn the_sup_of_no_samples_is_positive_zero() {
-        // The lane path returns +0 for the sup over no uncontrollable samples (lead 0) without
-        // calling eval_maxima; this is what eval_maxima gives.
+        // The runner's bookkeeping takes +0 for the sup over no uncontrollable samples (lead 0)
+        // without calling eval_maxima; this is what eval_maxima gives.
         for norm in [Norm::Sup, Norm::Lp(f64::INFINITY)] {
             for dt in [1e-3, 0.01, 1.0] {
                 assert_eq!(norm.eval_maxima(&[], dt).to_bits(), 0.0_f64.to_bits());

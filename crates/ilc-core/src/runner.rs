@@ -861,7 +861,13 @@ impl JobState {
                 out.best_trials[k] = trial;
             }
         }
-        out.uncontrollable_error_sup = norms.eval(Norm::Sup, Samples::Uncontrollable);
+        // Without a lead no sample is uncontrollable: the sup of none is +0 (what
+        // `Norm::eval_maxima(&[], dt)` gives; tested), without a call per trial.
+        out.uncontrollable_error_sup = if lam == 0 {
+            0.0
+        } else {
+            norms.eval(Norm::Sup, Samples::Uncontrollable)
+        };
         // Without a lead every sample is controllable: reuse the recorded sup norm.
         out.controllable_error_sup = match st.sup_idx {
             Some(k) if lam == 0 => out.curves[k][trial - 1],

@@ -9,6 +9,8 @@
 //! summary-only jobs come out within about 35% (most within 20%) of their measured run times
 //! there. They are estimates for planning; no result depends on them.
 
+use std::sync::Arc;
+
 use ilc_core::kernel::state_space_flops;
 use ilc_core::KernelCost;
 use ilc_study::{
@@ -62,6 +64,65 @@ pub fn job_work(job: &Job, kernel: Kernel, output: &OutputSettings) -> f64 {
         output,
     )
     .0
+}
+
+/// [`case_work`] of jobs in plan order, remembering the last job's case: a job's estimate depends
+/// only on its plant point, sampling, run and perturbation settings, and the plan lists the jobs
+/// of one plant case together, so nearly every call is a comparison. (The remembered `Arc`s keep
+/// what they point to alive, so no other value can reuse those addresses.)
+pub(crate) struct CaseWork<'a> {
+    kernel: Kernel,
+    output: &'a OutputSettings,
+    last: Option<LastCase>,
+}
+
+/// The case [`CaseWork`] saw last, and its estimate.
+struct LastCase {
+    plant: Arc<PlantPoint>,
+    sampling: Sampling,
+    run: Arc<RunSettings>,
+    perturbation: Arc<Perturbation>,
+    work: (f64, ilc_core::Kernel),
+}
+
+impl<'a> CaseWork<'a> {
+    /// Estimates for a study forcing `kernel` (or not) and writing `output`.
+    pub(crate) fn new(kernel: Kernel, output: &'a OutputSettings) -> Self {
+        Self {
+            kernel,
+            output,
+            last: None,
+        }
+    }
+
+    /// `job`'s kernel and estimated work in ns, as [`case_work`] gives them.
+    pub(crate) fn of(&mut self, job: &Job) -> (f64, ilc_core::Kernel) {
+        if let Some(c) = &self.last {
+            if Arc::ptr_eq(&c.plant, &job.plant)
+                && c.sampling == job.sampling
+                && Arc::ptr_eq(&c.run, &job.run)
+                && Arc::ptr_eq(&c.perturbation, &job.perturbation)
+            {
+                return c.work;
+            }
+        }
+        let work = case_work(
+            &job.plant,
+            job.sampling,
+            &job.run,
+            &job.perturbation,
+            self.kernel,
+            self.output,
+        );
+        self.last = Some(LastCase {
+            plant: Arc::clone(&job.plant),
+            sampling: job.sampling,
+            run: Arc::clone(&job.run),
+            perturbation: Arc::clone(&job.perturbation),
+            work,
+        });
+        work
+    }
 }
 
 /// The kernel the engine runs a job of this plant and sampling on, and the job's estimated work
@@ -269,6 +330,7 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
         Some(sh) => {
             // Distinct operators: (plant, family point, N, dt, K2), as Study::summary counts them.
             let mut operators = std::collections::HashSet::new();
+            let mut case = CaseWork::new(study.kernel, &study.output);
             for job in study.jobs_in(sh) {
                 let op = (
                     job.plant.plant_index,
@@ -277,14 +339,7 @@ pub fn plan_estimate(study: &Study, shard: Option<Shard>) -> Result<PlanEstimate
                     job.sampling.dt.to_bits(),
                     job.gains.k2().to_bits(),
                 );
-                let w = case_work(
-                    &job.plant,
-                    job.sampling,
-                    &job.run,
-                    &job.perturbation,
-                    study.kernel,
-                    &study.output,
-                );
+                let w = case.of(&job);
                 if operators.insert(op) {
                     operator_ns += operator_work(&job.plant, job.sampling, w.1);
                     let (op_bytes, kernel_bytes) = case_memory(&job.plant, job.sampling, w.1);
@@ -390,6 +445,47 @@ gains.ld2 = 0.1
             let counted: f64 = whole.jobs_by_kernel.iter().map(|(_, n)| n).sum();
             assert_eq!(counted, jobs.len() as f64, "{extra}");
         }
+    }
+
+    /// The remembered case gives what `case_work` gives, whatever order the jobs come in (plan
+    /// order, reversed, or alternating between two plants).
+    #[test]
+    fn case_work_remembers_only_the_same_case() {
+        let second = "[[plants]]\nname = \"slow\"\nkind = \"continuous\"\nA = [[-1, 0], [0, -3]]\n\
+                      B = [[1], [1]]\nC = [[1, 1]]\nD = [[0.5]]\n[run]\nmax_trials = 9";
+        let s = study("", second);
+        let jobs: Vec<Job> = s.jobs().collect();
+        let (a, b) = jobs.split_at(jobs.len() / 2);
+        assert!(!Arc::ptr_eq(&a[0].plant, &b[0].plant), "two plant cases");
+        let alternating: Vec<&Job> = a.iter().zip(b).flat_map(|(x, y)| [x, y]).collect();
+        for order in [
+            jobs.iter().collect::<Vec<_>>(),
+            jobs.iter().rev().collect(),
+            alternating,
+        ] {
+            let mut case = CaseWork::new(s.kernel, &s.output);
+            for j in order {
+                let direct = case_work(
+                    &j.plant,
+                    j.sampling,
+                    &j.run,
+                    &j.perturbation,
+                    s.kernel,
+                    &s.output,
+                );
+                let remembered = case.of(j);
+                assert_eq!(
+                    remembered.0.to_bits(),
+                    direct.0.to_bits(),
+                    "job {}",
+                    j.index
+                );
+                assert_eq!(remembered.1, direct.1, "job {}", j.index);
+            }
+        }
+        // The plants differ in cost, so a stale estimate would have been caught.
+        let w = |j: &Job| job_work(j, s.kernel, &s.output);
+        assert_ne!(w(&a[0]).to_bits(), w(&b[0]).to_bits());
     }
 
     #[test]

@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use crate::cache::{OperatorCache, OperatorKey};
 use crate::convert::{self, ConvertError};
-use crate::estimate::job_work;
+use crate::estimate::CaseWork;
 
 /// Options of a run (none of them changes any number in the results).
 #[derive(Debug, Clone)]
@@ -279,26 +279,7 @@ impl<'s> Executor<'s> {
                 // The first chunks are smaller (1/8, 1/4, 1/2 of the budget) so the workers
                 // start early; the ramp depends only on the plan, never on timing.
                 let mut ramp = 8.0;
-                // A job's estimated work depends on its plant point, sampling, run and
-                // perturbation settings, and the plan lists the jobs of one plant case together:
-                // the last job's estimate is nearly always the next one's. (The cached job keeps
-                // what it points to alive, so no other value can reuse those addresses.)
-                let mut last: Option<(Job, f64)> = None;
-                let mut work_of = |job: &Job| match &last {
-                    Some((j, w))
-                        if Arc::ptr_eq(&j.plant, &job.plant)
-                            && j.sampling == job.sampling
-                            && Arc::ptr_eq(&j.run, &job.run)
-                            && Arc::ptr_eq(&j.perturbation, &job.perturbation) =>
-                    {
-                        *w
-                    }
-                    _ => {
-                        let w = job_work(job, self.study.kernel, &self.study.output);
-                        last = Some((job.clone(), w));
-                        w
-                    }
-                };
+                let mut case = CaseWork::new(self.study.kernel, &self.study.output);
                 loop {
                     if stop.load(Ordering::SeqCst) {
                         return skipped;
@@ -311,7 +292,7 @@ impl<'s> Executor<'s> {
                             skipped += 1;
                             continue;
                         }
-                        work += work_of(&job);
+                        work += case.of(&job).0;
                         chunk.push(job);
                         if chunk.len() >= cap || work * ramp >= budget {
                             break;

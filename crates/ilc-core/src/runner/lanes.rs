@@ -254,11 +254,7 @@ impl<const W: usize> TrialNorms for LaneNorms<'_, W> {
     fn eval(&mut self, norm: Norm, part: Samples) -> f64 {
         let sup = matches!(norm, Norm::Sup) || matches!(norm, Norm::Lp(p) if p.is_infinite());
         if part == Samples::Uncontrollable {
-            return if self.lam == 0 && sup {
-                // No uncontrollable samples: the sup of none, which every trial asks for
-                // (`Norm::eval_maxima(&[], dt)` is +0; tested), without a call per trial.
-                0.0
-            } else if self.lam == 0 {
+            return if self.lam == 0 {
                 norm.eval_maxima(&[], self.dt)
             } else if sup {
                 self.blk.uncontrollable_sup(self.lane)
