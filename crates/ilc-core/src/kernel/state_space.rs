@@ -209,6 +209,17 @@ impl Isa {
     }
 }
 
+/// A constant chosen per instruction set (see `isa_dispatch!`): a blocking width that fits the
+/// path's register file. Results never depend on it.
+trait PerIsa {
+    /// Without AVX2 (SSE2 on x86_64, or another architecture).
+    const BASELINE: usize;
+    /// AVX2 with FMA: 16 256-bit registers.
+    const AVX2: usize;
+    /// AVX-512F with FMA: 32 512-bit registers.
+    const AVX512: usize;
+}
+
 /// Lane-major buffers of blocks of `W` lanes: one `[f64; W]` row per sample and channel.
 #[derive(Debug, Clone)]
 struct Workspace<const W: usize> {
@@ -293,9 +304,11 @@ fn block_body<const W: usize>(
 /// Defines `fn $entry<const W: usize>(isa: Isa, args..)`, which runs the `#[inline(always)]`
 /// function `$body` compiled for the instruction set `isa` (detected by [`Isa::detect`]): the
 /// one place the vector paths are compiled and chosen, for the kernel's passes and the runner's
-/// lane trials alike.
+/// lane trials alike. With `$body<$per>`, the body takes a second const parameter, the
+/// [`PerIsa`] constant of `$per` for the path it is compiled for (a register-blocking width that
+/// changes no result, only which registers hold it).
 macro_rules! isa_dispatch {
-    ($(#[$doc:meta])* fn $entry:ident => $body:ident ($($arg:ident: $ty:ty),* $(,)?)) => {
+    ($(#[$doc:meta])* fn $entry:ident => $body:ident $(<$per:ty>)? ($($arg:ident: $ty:ty),* $(,)?)) => {
         $(#[$doc])*
         fn $entry<const W: usize>(isa: Isa, $($arg: $ty),*) {
             /// `$body` compiled with AVX2 and FMA.
@@ -305,7 +318,7 @@ macro_rules! isa_dispatch {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
             unsafe fn avx2<const W: usize>($($arg: $ty),*) {
-                $body::<W>($($arg),*)
+                $body::<W $(, { <$per as PerIsa>::AVX2 })?>($($arg),*)
             }
             /// `$body` compiled with AVX-512F and FMA.
             ///
@@ -314,10 +327,10 @@ macro_rules! isa_dispatch {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,fma")]
             unsafe fn avx512<const W: usize>($($arg: $ty),*) {
-                $body::<W>($($arg),*)
+                $body::<W $(, { <$per as PerIsa>::AVX512 })?>($($arg),*)
             }
             match isa {
-                Isa::Baseline => $body::<W>($($arg),*),
+                Isa::Baseline => $body::<W $(, { <$per as PerIsa>::BASELINE })?>($($arg),*),
                 // SAFETY: `Isa::detect` saw the features on this CPU.
                 #[cfg(target_arch = "x86_64")]
                 Isa::Avx2 => unsafe { avx2::<W>($($arg),*) },

@@ -14,7 +14,7 @@
 //! operands in the same order, so the results are bit-identical to it (tested in
 //! `tests/kernels.rs`).
 
-use super::{recur, step, Coefficients, Dynamic, Fixed, Isa, Lanes, Mode, Shape};
+use super::{recur, step, Coefficients, Dynamic, Fixed, Isa, Lanes, Mode, PerIsa, Shape};
 use super::{StateSpaceLanes, StepRows};
 use super::{StepCoefficients, LOCAL_COEFFICIENTS};
 
@@ -67,11 +67,12 @@ impl<const W: usize> NormAcc<W> {
     }
 
     /// The norm sums of a whole trial's errors `e` (N m rows), after the trial's pass: over
-    /// all samples, and for lam > 0 over the controllable and the uncontrollable samples.
+    /// all samples, and for lam > 0 over the controllable and the uncontrollable samples; in
+    /// groups of `G` lanes ([`SumLanes`] of the instruction set) where `G` divides `W`.
     #[inline(always)]
-    fn add_trial<S: Shape>(&mut self, sh: S, e: &[[f64; W]], n: usize, lam: usize) {
-        if W % SUM_LANES == 0 {
-            self.add_trial_in::<S, SUM_LANES>(sh, e, n, lam);
+    fn add_trial<S: Shape, const G: usize>(&mut self, sh: S, e: &[[f64; W]], n: usize, lam: usize) {
+        if W % G == 0 {
+            self.add_trial_in::<S, G>(sh, e, n, lam);
         } else {
             self.add_trial_in::<S, SUM_LANES_NARROW>(sh, e, n, lam);
         }
@@ -112,17 +113,29 @@ impl<const W: usize> NormAcc<W> {
     }
 }
 
-/// Lanes summed together in [`range_sums`] (two 512-bit vectors): their 24 accumulators stay in
-/// registers, and two independent groups keep both vector units busy (groups of 8 lanes ran
-/// 1.8x slower in a C model of this pass).
-const SUM_LANES: usize = 16;
+/// Lanes summed together in [`range_sums`], per instruction set: its 12 accumulators (four
+/// sums, four sums of squares, four maxima) of a group stay in registers. With AVX-512, 16
+/// lanes (24 of the 32 zmm registers; two independent vectors keep both vector units busy, and
+/// groups of 8 lanes ran 1.8x slower in a C model of this pass). With AVX2, 4 lanes (12 of the
+/// 16 ymm registers): 16 lanes needed 48 and spilled; on an AMD EPYC (Zen 3) host, 20
+/// interleaved `runner_cpu 20 201` runs gave a median of 327 ns per trial (minimum 305)
+/// against 436 ns (331) with 16. Without AVX2, 4 as well: two NEON registers per accumulator
+/// fit aarch64's 32 (SSE2's 16 spill some; x86_64 without AVX2 and FMA is rare).
+struct SumLanes;
 
-/// The group width of blocks narrower than [`SUM_LANES`] (one 512-bit vector).
+impl PerIsa for SumLanes {
+    const BASELINE: usize = 4;
+    const AVX2: usize = 4;
+    const AVX512: usize = 16;
+}
+
+/// The group width of blocks that the instruction set's [`SumLanes`] does not divide (one
+/// 512-bit vector: the 8-lane tail blocks with AVX-512).
 const SUM_LANES_NARROW: usize = 8;
 
 /// Partial sums (4 accumulators, element i of the range to accumulator (i - start) mod 4, as
 /// the norm module's slice sums) of the per-sample maxima, and of their squares, and their
-/// maximum, over samples `start..end` of lanes `g..g + SUM_LANES`.
+/// maximum, over samples `start..end` of lanes `g..g + G`.
 #[allow(clippy::type_complexity)]
 #[inline(always)]
 fn range_sums<S: Shape, const W: usize, const G: usize>(
@@ -347,7 +360,7 @@ fn zero_lane<const W: usize, const B: usize>(l: usize, bufs: [&mut Vec<[f64; W]>
 
 /// Trial 1 of a block: e_1 = r - G u_1, the norms and the input check.
 #[inline(always)]
-fn first<S: Shape, const W: usize>(
+fn first<S: Shape, const W: usize, const G: usize>(
     sh: S,
     k: &Coefficients,
     blk: &mut LaneBlock<W>,
@@ -364,7 +377,7 @@ fn first<S: Shape, const W: usize>(
     };
     recur(sh, k, Mode::Open, true, true, n, lanes);
     blk.acc = NormAcc::new();
-    blk.acc.add_trial(sh, &blk.e_new[..n * m], n, lam);
+    blk.acc.add_trial::<S, G>(sh, &blk.e_new[..n * m], n, lam);
     for u in &blk.u[..n * ni] {
         blk.acc.add_input(u);
     }
@@ -380,7 +393,7 @@ fn first<S: Shape, const W: usize>(
 /// pass, so they predict perfectly): as constants they multiplied the monomorphised copies of
 /// this loop by six and the crate's release build time by seven, for no speed.
 #[inline(always)]
-fn next<S: Shape, const W: usize>(
+fn next<S: Shape, const W: usize, const G: usize>(
     sh: S,
     k: &Coefficients,
     blk: &mut LaneBlock<W>,
@@ -454,7 +467,7 @@ fn next<S: Shape, const W: usize>(
         advance(sh, &k, w, ri, &mut rows, ei, ui, &mut u_sum);
     }
     acc.u_sum = u_sum;
-    acc.add_trial(sh, out, n, lam);
+    acc.add_trial::<S, G>(sh, out, n, lam);
     std::mem::swap(e_old, e_new);
 }
 
@@ -538,19 +551,20 @@ enum Which {
 }
 
 /// Runs `which` on a block with the plant's shape monomorphised for the common small shapes
-/// (the per-sample rows then live in registers), as the kernel's passes do.
+/// (the per-sample rows then live in registers), as the kernel's passes do; the norm sums in
+/// groups of `G` lanes ([`SumLanes`]).
 #[inline(always)]
-fn body<const W: usize>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which) {
+fn body<const W: usize, const G: usize>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which) {
     macro_rules! fixed {
         ($($n:literal, $m:literal, $r:literal);*) => {
             match (k.n, k.m, k.r) {
                 $(($n, $m, $r) => {
                     let mut small = [[0.0; W]; 2 * $n + 2 * $m + 2 * $r];
-                    run(Fixed::<$n, $m, $r>, k, blk, which, &mut small)
+                    run::<_, W, G>(Fixed::<$n, $m, $r>, k, blk, which, &mut small)
                 })*
                 (n, m, r) => {
                     let mut small = vec![[0.0; W]; 2 * n + 2 * m + 2 * r];
-                    run(Dynamic { n, m, r }, k, blk, which, &mut small)
+                    run::<_, W, G>(Dynamic { n, m, r }, k, blk, which, &mut small)
                 }
             }
         };
@@ -559,7 +573,7 @@ fn body<const W: usize>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which) 
 }
 
 #[inline(always)]
-fn run<S: Shape, const W: usize>(
+fn run<S: Shape, const W: usize, const G: usize>(
     sh: S,
     k: &Coefficients,
     blk: &mut LaneBlock<W>,
@@ -567,14 +581,14 @@ fn run<S: Shape, const W: usize>(
     small: &mut [[f64; W]],
 ) {
     match which {
-        Which::First { lam } => first(sh, k, blk, lam, small),
-        Which::Next(law) => next(sh, k, blk, law, small),
+        Which::First { lam } => first::<S, W, G>(sh, k, blk, lam, small),
+        Which::Next(law) => next::<S, W, G>(sh, k, blk, law, small),
     }
 }
 
 isa_dispatch!(
     /// [`body`] on the widest instruction set the CPU has.
-    fn dispatch => body(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which)
+    fn dispatch => body<SumLanes>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which)
 );
 
 impl StateSpaceLanes {
