@@ -29,8 +29,12 @@ use faer::{MatMut, MatRef, Par};
 
 pub(super) const NAME: &str = "state-space";
 
-/// Jobs advanced together in one full lane block.
+/// Jobs advanced together in one full lane block: of the kernel's passes always, of the
+/// runner's lane path with AVX-512 (see `StateSpaceLanes::runner_lanes`).
 pub const LANES: usize = 32;
+
+/// Jobs in one full block of the runner's lane path without AVX-512 (see `RunnerLanes`).
+pub(crate) const NARROW_LANES: usize = 16;
 
 /// Width of the blocks that take the jobs left over after the full blocks (a lone job pays for
 /// this many lanes, not [`LANES`]).
@@ -206,6 +210,33 @@ impl Isa {
             }
         }
         Isa::Baseline
+    }
+}
+
+/// The width of the runner's full lane blocks, per instruction set. With AVX-512 a lane vector
+/// of 32 lanes is 4 zmm registers (16 lanes made the pass latency-bound, no faster per lane).
+/// With AVX2 it would be 8 of the 16 ymm registers and the pass spilled: 16 lanes (4 ymm) took
+/// `runner_cpu 20 201` from a median of 403 to 277 ns per trial (minimum 326 to 255) on an AMD
+/// EPYC Zen 3 host (20 interleaved pairs). Lanes never interact, so results do not depend on
+/// it. Both widths are compiled for every path (the unit tests run each on each).
+struct RunnerLanes;
+
+impl PerIsa for RunnerLanes {
+    const BASELINE: usize = NARROW_LANES;
+    const AVX2: usize = NARROW_LANES;
+    const AVX512: usize = LANES;
+}
+
+impl Isa {
+    /// `P`'s constant for this instruction set (for choices made at run time).
+    fn select<P: PerIsa>(self) -> usize {
+        match self {
+            Isa::Baseline => P::BASELINE,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => P::AVX2,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => P::AVX512,
+        }
     }
 }
 
@@ -721,6 +752,12 @@ fn recur_shape<const W: usize>(
 }
 
 impl StateSpaceLanes {
+    /// Jobs per full block of the runner's lane path on this CPU ([`RunnerLanes`]: [`LANES`] or
+    /// [`NARROW_LANES`]).
+    pub(crate) fn runner_lanes(&self) -> usize {
+        self.isa.select::<RunnerLanes>()
+    }
+
     /// A kernel for `op`'s plant and K2 (reads only the plant, K2 and (I + D K2)^-1: no lifted matrix).
     ///
     /// The recursion runs on the plant's [`structural_states`](crate::structural_states) only
@@ -881,66 +918,86 @@ mod tests {
         paths
     }
 
-    /// The runner's lane trials (trial 1, then closed-loop trials with every learning switch)
-    /// on every instruction-set path this CPU has: errors, inputs and norm sums bit-identical to
-    /// the baseline path, for monomorphised and run-time shapes.
+    /// Bits of a lane block of `W` lanes through trial 1 and closed-loop trials with every
+    /// learning switch, on instruction-set path `isa`: errors, inputs and every lane's norm sums.
+    fn lane_bits<const W: usize>(op: &Operator, isa: Isa, lam: usize) -> Vec<u64> {
+        let (n_samples, m, r) = (op.n_samples(), op.n_outputs(), op.n_inputs());
+        let mut k = StateSpaceLanes::new(op);
+        k.isa = isa;
+        let mut blk = LaneBlock::<W>::new(n_samples, m, r);
+        let mut c = 0;
+        let mut next = |scale: f64| {
+            c += 1;
+            scale * noise(9_000_000 + c)
+        };
+        for row in blk.r.iter_mut().chain(blk.u.iter_mut()) {
+            row.iter_mut().for_each(|x| *x = next(1.0));
+        }
+        for row in blk.k1.iter_mut().chain(&mut blk.ld1).chain(&mut blk.kd) {
+            row.iter_mut().for_each(|x| *x = next(0.3));
+        }
+        let mut seen = Vec::new();
+        let mut record = |blk: &LaneBlock<W>| {
+            for row in blk.e_new.iter().chain(&blk.u) {
+                seen.extend(row.iter().map(|x| x.to_bits()));
+            }
+            for l in 0..W {
+                let s = blk.sums(l, true, lam);
+                seen.extend([s.l1, s.l2, s.sup, blk.uncontrollable_sup(l)].map(f64::to_bits));
+            }
+        };
+        k.lane_first(&mut blk, lam);
+        record(&blk);
+        for (use_prev, prev_is_cur, has_kd) in [
+            (true, true, false),
+            (true, false, true),
+            (false, false, false),
+        ] {
+            let law = LaneLaw {
+                lam,
+                use_prev,
+                prev_is_cur,
+                has_kd,
+            };
+            k.lane_next(&mut blk, law);
+            record(&blk);
+        }
+        seen
+    }
+
+    /// The runner's lane trials on every instruction-set path this CPU has, in blocks of every
+    /// width the runner uses ([`LANES`], [`NARROW_LANES`], [`TAIL_LANES`]): bit-identical to the
+    /// baseline path, for monomorphised and run-time shapes.
     #[test]
     fn lane_trials_give_the_same_bits_on_every_isa_path() {
         let paths = isa_paths();
         for (n, m, r, lam) in [(2, 1, 1, 0), (3, 2, 2, 1), (5, 1, 1, 2), (3, 2, 1, 0)] {
             let p = plant(n, m, r);
-            let n_samples = 29;
             let k2 = Mat::from_fn(r, m, |i, j| 0.1 + 0.05 * noise(i * 7 + j));
-            let op = Operator::new_structured(&p, n_samples, Lead::Fixed(lam), &k2).unwrap();
-            let run = |isa: Isa| {
-                let mut k = StateSpaceLanes::new(&op);
-                k.isa = isa;
-                let mut blk = LaneBlock::<LANES>::new(n_samples, m, r);
-                let mut c = 0;
-                let mut next = |scale: f64| {
-                    c += 1;
-                    scale * noise(9_000_000 + c)
-                };
-                for row in blk.r.iter_mut().chain(blk.u.iter_mut()) {
-                    row.iter_mut().for_each(|x| *x = next(1.0));
-                }
-                for row in blk.k1.iter_mut().chain(&mut blk.ld1).chain(&mut blk.kd) {
-                    row.iter_mut().for_each(|x| *x = next(0.3));
-                }
-                let mut seen = Vec::new();
-                let mut record = |blk: &LaneBlock<LANES>| {
-                    for row in blk.e_new.iter().chain(&blk.u) {
-                        seen.extend(row.iter().map(|x| x.to_bits()));
-                    }
-                    for l in 0..LANES {
-                        let s = blk.sums(l, true, lam);
-                        seen.extend(
-                            [s.l1, s.l2, s.sup, blk.uncontrollable_sup(l)].map(f64::to_bits),
-                        );
-                    }
-                };
-                k.lane_first(&mut blk, lam);
-                record(&blk);
-                for (use_prev, prev_is_cur, has_kd) in [
-                    (true, true, false),
-                    (true, false, true),
-                    (false, false, false),
-                ] {
-                    let law = LaneLaw {
-                        lam,
-                        use_prev,
-                        prev_is_cur,
-                        has_kd,
-                    };
-                    k.lane_next(&mut blk, law);
-                    record(&blk);
-                }
-                seen
-            };
-            let want = run(Isa::Baseline);
-            assert!(want.iter().any(|&b| f64::from_bits(b).abs() > 1e-3));
+            let op = Operator::new_structured(&p, 29, Lead::Fixed(lam), &k2).unwrap();
+            let want = [
+                lane_bits::<LANES>(&op, Isa::Baseline, lam),
+                lane_bits::<NARROW_LANES>(&op, Isa::Baseline, lam),
+                lane_bits::<TAIL_LANES>(&op, Isa::Baseline, lam),
+            ];
+            for w in &want {
+                assert!(w.iter().any(|&b| f64::from_bits(b).abs() > 1e-3));
+            }
             for &isa in &paths[1..] {
-                assert_eq!(run(isa), want, "{isa:?}, shape ({n}, {m}, {r}), lead {lam}");
+                let got = [
+                    lane_bits::<LANES>(&op, isa, lam),
+                    lane_bits::<NARROW_LANES>(&op, isa, lam),
+                    lane_bits::<TAIL_LANES>(&op, isa, lam),
+                ];
+                for (w, (g, want)) in [LANES, NARROW_LANES, TAIL_LANES]
+                    .iter()
+                    .zip(got.iter().zip(&want))
+                {
+                    assert_eq!(
+                        g, want,
+                        "{isa:?}, {w} lanes, shape ({n}, {m}, {r}), lead {lam}"
+                    );
+                }
             }
         }
     }

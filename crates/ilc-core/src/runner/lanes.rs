@@ -13,7 +13,7 @@
 //! computes zeros, never denormals or NaNs), and the block ends when all its jobs have stopped.
 
 use super::{new_state, reference_term, JobInput, JobOutcome, JobState, Samples, TrialNorms};
-use crate::kernel::{LaneBlock, LaneLaw, StateSpaceLanes, LANES, TAIL_LANES};
+use crate::kernel::{LaneBlock, LaneLaw, StateSpaceLanes, LANES, NARROW_LANES, TAIL_LANES};
 use crate::law::E0Convention;
 use crate::norm::{lp_root, Norm, LP_DIRECT_FLOOR};
 use crate::operator::Operator;
@@ -60,31 +60,46 @@ pub(super) fn run(
     };
     // The blocks of this thread's previous batch, when they fit (a block's buffers are a few
     // hundred kB: allocating them per batch would page-fault on every batch).
-    let (mut full, mut tail) = BLOCKS.with(|b| std::mem::take(&mut *b.borrow_mut()));
-    full = full.filter(|b| b.fits(n, m, r));
-    tail = tail.filter(|b| b.fits(n, m, r));
-    let mut c0 = 0;
-    while jobs.len() - c0 >= LANES {
-        let blk = full.get_or_insert_with(|| LaneBlock::new(n, m, r));
-        let c1 = c0 + LANES;
-        d.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
-        c0 = c1;
-    }
+    let mut blocks = BLOCKS.with(|b| std::mem::take(&mut *b.borrow_mut()));
+    blocks.keep_fitting(n, m, r);
+    // Full blocks as wide as this CPU's vector registers suit (results do not depend on it).
+    let mut c0 = if ss.runner_lanes() == LANES {
+        d.full_blocks(&mut blocks.wide, jobs, &mut states)
+    } else {
+        d.full_blocks(&mut blocks.narrow, jobs, &mut states)
+    };
     while c0 < jobs.len() {
-        let blk = tail.get_or_insert_with(|| LaneBlock::new(n, m, r));
+        let blk = blocks.tail.get_or_insert_with(|| LaneBlock::new(n, m, r));
         let c1 = (c0 + TAIL_LANES).min(jobs.len());
         d.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
         c0 = c1;
     }
-    BLOCKS.with(|b| *b.borrow_mut() = (full, tail));
+    BLOCKS.with(|b| *b.borrow_mut() = blocks);
     states.into_iter().map(|s| s.outcome).collect()
 }
 
-/// Lane blocks kept between the batches a thread runs.
-type Blocks = (Option<LaneBlock<LANES>>, Option<LaneBlock<TAIL_LANES>>);
+/// Lane blocks kept between the batches a thread runs: full blocks of [`LANES`] or
+/// [`NARROW_LANES`] jobs (as the CPU's instruction set suits), and a tail block.
+#[derive(Default)]
+struct Blocks {
+    wide: Option<LaneBlock<LANES>>,
+    narrow: Option<LaneBlock<NARROW_LANES>>,
+    tail: Option<LaneBlock<TAIL_LANES>>,
+}
+
+impl Blocks {
+    /// Drops the blocks whose buffers do not fit a batch of this shape.
+    fn keep_fitting(&mut self, n_samples: usize, m: usize, r: usize) {
+        self.wide = self.wide.take().filter(|b| b.fits(n_samples, m, r));
+        self.narrow = self.narrow.take().filter(|b| b.fits(n_samples, m, r));
+        self.tail = self.tail.take().filter(|b| b.fits(n_samples, m, r));
+    }
+}
 
 thread_local! {
-    static BLOCKS: std::cell::RefCell<Blocks> = const { std::cell::RefCell::new((None, None)) };
+    static BLOCKS: std::cell::RefCell<Blocks> = const {
+        std::cell::RefCell::new(Blocks { wide: None, narrow: None, tail: None })
+    };
 }
 
 /// Where a reference's samples are (the same view means the same values: the job inputs of a
@@ -128,6 +143,25 @@ struct Driver<'o> {
 }
 
 impl Driver<'_> {
+    /// Runs the leading full blocks of `W` jobs of a batch in `blk` (made on first use);
+    /// returns how many jobs they took (the rest go to tail blocks).
+    fn full_blocks<const W: usize>(
+        &mut self,
+        blk: &mut Option<LaneBlock<W>>,
+        jobs: &[&JobInput<'_>],
+        states: &mut [JobState],
+    ) -> usize {
+        let (n, m, r) = (self.op.n_samples(), self.op.n_outputs(), self.op.n_inputs());
+        let mut c0 = 0;
+        while jobs.len() - c0 >= W {
+            let blk = blk.get_or_insert_with(|| LaneBlock::new(n, m, r));
+            let c1 = c0 + W;
+            self.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
+            c0 = c1;
+        }
+        c0
+    }
+
     /// All trials of up to `W` jobs (lane l = `jobs[l]`). Every lane's reference term, initial
     /// input and gains are written here (zeros for lanes without a job); the errors are
     /// computed before they are read, so what an earlier block left in `blk` does not matter.
