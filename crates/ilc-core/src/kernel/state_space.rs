@@ -229,7 +229,7 @@ impl PerIsa for RunnerLanes {
 
 impl Isa {
     /// `P`'s constant for this instruction set (for choices made at run time).
-    fn select<P: PerIsa>(self) -> usize {
+    const fn select<P: PerIsa>(self) -> usize {
         match self {
             Isa::Baseline => P::BASELINE,
             #[cfg(target_arch = "x86_64")]
@@ -337,9 +337,12 @@ fn block_body<const W: usize>(
 /// one place the vector paths are compiled and chosen, for the kernel's passes and the runner's
 /// lane trials alike. With `$body<$per>`, the body takes a second const parameter, the
 /// [`PerIsa`] constant of `$per` for the path it is compiled for (a register-blocking width that
-/// changes no result, only which registers hold it).
+/// changes no result, only which registers hold it). With `if $compiled`, a `const fn(Isa,
+/// usize) -> bool`, a vector path is compiled for `W` only where `$compiled(isa, W)` holds (the
+/// condition is a constant, so the others are never instantiated); the rest run the baseline
+/// path, which gives the same bits.
 macro_rules! isa_dispatch {
-    ($(#[$doc:meta])* fn $entry:ident => $body:ident $(<$per:ty>)? ($($arg:ident: $ty:ty),* $(,)?)) => {
+    ($(#[$doc:meta])* fn $entry:ident => $body:ident $(<$per:ty>)? ($($arg:ident: $ty:ty),* $(,)?) $(if $compiled:path)?) => {
         $(#[$doc])*
         fn $entry<const W: usize>(isa: Isa, $($arg: $ty),*) {
             /// `$body` compiled with AVX2 and FMA.
@@ -361,15 +364,25 @@ macro_rules! isa_dispatch {
                 $body::<W $(, { <$per as PerIsa>::AVX512 })?>($($arg),*)
             }
             match isa {
-                Isa::Baseline => $body::<W $(, { <$per as PerIsa>::BASELINE })?>($($arg),*),
                 // SAFETY: `Isa::detect` saw the features on this CPU.
                 #[cfg(target_arch = "x86_64")]
-                Isa::Avx2 => unsafe { avx2::<W>($($arg),*) },
+                Isa::Avx2 if isa_dispatch!(@compiled Isa::Avx2, W $(, $compiled)?) => unsafe {
+                    avx2::<W>($($arg),*)
+                },
                 // SAFETY: as above.
                 #[cfg(target_arch = "x86_64")]
-                Isa::Avx512 => unsafe { avx512::<W>($($arg),*) },
+                Isa::Avx512 if isa_dispatch!(@compiled Isa::Avx512, W $(, $compiled)?) => unsafe {
+                    avx512::<W>($($arg),*)
+                },
+                _ => $body::<W $(, { <$per as PerIsa>::BASELINE })?>($($arg),*),
             }
         }
+    };
+    (@compiled $isa:expr, $w:ident) => {
+        true
+    };
+    (@compiled $isa:expr, $w:ident, $compiled:path) => {
+        const { $compiled($isa, $w) }
     };
 }
 
@@ -989,14 +1002,21 @@ mod tests {
                     lane_bits::<NARROW_LANES>(&op, isa, lam),
                     lane_bits::<TAIL_LANES>(&op, isa, lam),
                 ];
-                for (w, (g, want)) in [LANES, NARROW_LANES, TAIL_LANES]
-                    .iter()
-                    .zip(got.iter().zip(&want))
-                {
-                    assert_eq!(
-                        g, want,
-                        "{isa:?}, {w} lanes, shape ({n}, {m}, {r}), lead {lam}"
-                    );
+                // The runner's full and tail widths are compiled for every vector path; the
+                // other widths run the baseline path there (nothing to compare).
+                assert!(lane_trial::lane_path_compiled(
+                    isa,
+                    isa.select::<RunnerLanes>()
+                ));
+                assert!(lane_trial::lane_path_compiled(isa, TAIL_LANES));
+                let widths = [LANES, NARROW_LANES, TAIL_LANES];
+                for (w, (g, want)) in widths.iter().zip(got.iter().zip(&want)) {
+                    if lane_trial::lane_path_compiled(isa, *w) {
+                        assert_eq!(
+                            g, want,
+                            "{isa:?}, {w} lanes, shape ({n}, {m}, {r}), lead {lam}"
+                        );
+                    }
                 }
             }
         }

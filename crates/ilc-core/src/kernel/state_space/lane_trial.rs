@@ -15,7 +15,7 @@
 //! `tests/kernels.rs`).
 
 use super::{recur, step, Coefficients, Dynamic, Fixed, Isa, Lanes, Mode, PerIsa, Shape};
-use super::{StateSpaceLanes, StepRows};
+use super::{RunnerLanes, StateSpaceLanes, StepRows, TAIL_LANES};
 use super::{StepCoefficients, LOCAL_COEFFICIENTS};
 
 /// The learning law's switches of one trial, the same for every lane of a block.
@@ -586,9 +586,18 @@ fn run<S: Shape, const W: usize, const G: usize>(
     }
 }
 
+/// Whether the lane trials of `w`-lane blocks are compiled for `isa`'s vector path: for the
+/// blocks the runner uses there (full blocks of [`RunnerLanes`] lanes, and the tail blocks). The
+/// other pairs (AVX2 with 32 lanes, AVX-512 with 16) run the baseline path, which gives the
+/// same bits: compiling every width for every path doubled ilc-core's release build time.
+pub(super) const fn lane_path_compiled(isa: Isa, w: usize) -> bool {
+    w == TAIL_LANES || w == isa.select::<RunnerLanes>()
+}
+
 isa_dispatch!(
     /// [`body`] on the widest instruction set the CPU has.
     fn dispatch => body<SumLanes>(k: &Coefficients, blk: &mut LaneBlock<W>, which: Which)
+        if lane_path_compiled
 );
 
 impl StateSpaceLanes {
