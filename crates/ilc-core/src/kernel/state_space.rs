@@ -211,23 +211,7 @@ impl Isa {
         }
         Isa::Baseline
     }
-}
 
-/// The width of the runner's full lane blocks, per instruction set. With AVX-512 a lane vector
-/// of 32 lanes is 4 zmm registers (16 lanes made the pass latency-bound, no faster per lane).
-/// With AVX2 it would be 8 of the 16 ymm registers and the pass spilled: 16 lanes (4 ymm) took
-/// `runner_cpu 20 201` from a median of 403 to 277 ns per trial (minimum 326 to 255) on an AMD
-/// EPYC Zen 3 host (20 interleaved pairs). Lanes never interact, so results do not depend on
-/// it. Both widths are compiled for every path (the unit tests run each on each).
-struct RunnerLanes;
-
-impl PerIsa for RunnerLanes {
-    const BASELINE: usize = NARROW_LANES;
-    const AVX2: usize = NARROW_LANES;
-    const AVX512: usize = LANES;
-}
-
-impl Isa {
     /// `P`'s constant for this instruction set (for choices made at run time).
     const fn select<P: PerIsa>(self) -> usize {
         match self {
@@ -249,6 +233,21 @@ trait PerIsa {
     const AVX2: usize;
     /// AVX-512F with FMA: 32 512-bit registers.
     const AVX512: usize;
+}
+
+/// The width of the runner's full lane blocks, per instruction set. With AVX-512 a lane vector
+/// of 32 lanes is 4 zmm registers (16 lanes made the pass latency-bound, no faster per lane).
+/// With AVX2 it would be 8 of the 16 ymm registers and the pass spilled: 16 lanes (4 ymm) took
+/// `runner_cpu 20 201` from a median of 403 to 277 ns per trial (minimum 326 to 255) on an AMD
+/// EPYC Zen 3 host (20 interleaved pairs). Lanes never interact, so results do not depend on
+/// it. Each vector path's lane trials are compiled only for its own width and the tail's
+/// (`lane_trial::lane_path_compiled`).
+struct RunnerLanes;
+
+impl PerIsa for RunnerLanes {
+    const BASELINE: usize = NARROW_LANES;
+    const AVX2: usize = NARROW_LANES;
+    const AVX512: usize = LANES;
 }
 
 /// Lane-major buffers of blocks of `W` lanes: one `[f64; W]` row per sample and channel.

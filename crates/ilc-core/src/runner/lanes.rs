@@ -63,16 +63,15 @@ pub(super) fn run(
     let mut blocks = BLOCKS.with(|b| std::mem::take(&mut *b.borrow_mut()));
     blocks.keep_fitting(n, m, r);
     // Full blocks as wide as this CPU's vector registers suit (results do not depend on it).
-    let mut c0 = if ss.runner_lanes() == LANES {
+    let c0 = if ss.runner_lanes() == LANES {
         d.full_blocks(&mut blocks.wide, jobs, &mut states)
     } else {
         d.full_blocks(&mut blocks.narrow, jobs, &mut states)
     };
-    while c0 < jobs.len() {
+    let rest = jobs[c0..].chunks(TAIL_LANES);
+    for (jobs, states) in rest.zip(states[c0..].chunks_mut(TAIL_LANES)) {
         let blk = blocks.tail.get_or_insert_with(|| LaneBlock::new(n, m, r));
-        let c1 = (c0 + TAIL_LANES).min(jobs.len());
-        d.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
-        c0 = c1;
+        d.block(blk, jobs, states);
     }
     BLOCKS.with(|b| *b.borrow_mut() = blocks);
     states.into_iter().map(|s| s.outcome).collect()
@@ -152,14 +151,12 @@ impl Driver<'_> {
         states: &mut [JobState],
     ) -> usize {
         let (n, m, r) = (self.op.n_samples(), self.op.n_outputs(), self.op.n_inputs());
-        let mut c0 = 0;
-        while jobs.len() - c0 >= W {
+        let full = jobs.chunks_exact(W).zip(states.chunks_exact_mut(W));
+        for (jobs, states) in full {
             let blk = blk.get_or_insert_with(|| LaneBlock::new(n, m, r));
-            let c1 = c0 + W;
-            self.block(blk, &jobs[c0..c1], &mut states[c0..c1]);
-            c0 = c1;
+            self.block(blk, jobs, states);
         }
-        c0
+        jobs.len() / W * W
     }
 
     /// All trials of up to `W` jobs (lane l = `jobs[l]`). Every lane's reference term, initial
