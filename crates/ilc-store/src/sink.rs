@@ -329,10 +329,12 @@ pub(crate) fn plan_part<'a, T: TableRow + Sync>(
 
 /// Writes planned part files: the row groups of all of them are encoded at once on up to
 /// `threads` threads (the encoding is most of a commit's work) while the calling thread assembles
-/// the files, each as soon as its row groups are encoded: appended in order, footed and fsynced.
-/// The largest file's row groups are encoded first, so its writing and fsync overlap the encoding
-/// of the others. The parts are returned in `planned` order; the bytes of every file are those of
-/// a one-thread run. On an error every file is removed and the error returned.
+/// the files, each as soon as its row groups are encoded: appended in order, then footed and
+/// fsynced on a thread of its own, so one file's fsync overlaps the assembly of the next and the
+/// encoding still running.
+/// The file with the most rows is encoded first: its bytes, the most to write back, are ready
+/// first. The parts are returned in `planned` order; the bytes of every file are those of a
+/// one-thread run. On an error every file is removed and the error returned.
 pub(crate) fn write_planned(
     ctx: &WriteCtx,
     dir: &Path,
@@ -340,17 +342,13 @@ pub(crate) fn write_planned(
     threads: usize,
 ) -> Result<Vec<StagedPart>> {
     let count = planned.len();
-    // Longest tasks first, so the last one to finish is short. A jobs row group (some 45
-    // columns, most of them compressed or dictionary-encoded) takes longer than a curves or
-    // signals row group of the same size (a few columns, mostly plain floats): the jobs part goes
-    // first, then the others, largest first. Stable: equal sizes keep their planned order.
+    // Most rows first (stable: equal sizes keep their planned order). Once the workers are done
+    // a commit's end is the fsync of its biggest file (bench-e3: 12 MB of curves, 15-20 ms on
+    // this VM's disk, against 3 ms for the 1 MB jobs part), so that file is encoded and written
+    // back first while the smaller parts are still being encoded. (Jobs first, the longest
+    // encoding first, left the curves' fsync waiting at the end.)
     let mut planned: Vec<(usize, PlannedPart<'_>)> = planned.into_iter().enumerate().collect();
-    planned.sort_by_key(|(_, p)| {
-        (
-            p.table != Table::Jobs,
-            std::cmp::Reverse(p.group_rows.iter().sum::<u64>()),
-        )
-    });
+    planned.sort_by_key(|(_, p)| std::cmp::Reverse(p.group_rows.iter().sum::<u64>()));
     let mut files = Vec::with_capacity(count);
     let mut tasks: Vec<RowGroupTask<'_>> = Vec::new();
     for (position, p) in planned {
@@ -377,24 +375,45 @@ pub(crate) fn write_planned(
             });
         }
         // A file not finished when an error returns is removed by its drop; finished ones below.
-        let result = (|| -> Result<()> {
+        let mut finishing = Vec::with_capacity(count);
+        let assembled = (|| -> Result<()> {
             let mut next_group = 0;
             for (position, table, mut file, name, jobs, group_rows) in files {
                 for rows in group_rows {
                     file.append(encoded.take(next_group)?, rows)?;
                     next_group += 1;
                 }
-                let (rows, bytes) = file.finish()?;
-                staged.push((
-                    position,
-                    StagedPart::new(ctx, dir, table, name, (rows, bytes, jobs)),
-                ));
+                finishing.push(s.spawn(move || {
+                    let (rows, bytes) = file.finish()?;
+                    Ok((
+                        position,
+                        StagedPart::new(ctx, dir, table, name, (rows, bytes, jobs)),
+                    ))
+                }));
             }
             Ok(())
         })();
-        if result.is_err() {
+        if assembled.is_err() {
             // Encoders stop after their current group.
             queue.lock().unwrap_or_else(|p| p.into_inner()).clear();
+        }
+        // Every started finish is waited for, so each finished file is either staged (and
+        // discarded below on an error) or removed by its drop.
+        let mut result = assembled;
+        for handle in finishing {
+            let finished: Result<(usize, StagedPart)> = handle.join().unwrap_or_else(|_| {
+                Err(StoreError::Internal {
+                    what: "finishing a part file of a commit panicked".to_string(),
+                })
+            });
+            match finished {
+                Ok(part) => staged.push(part),
+                Err(e) => {
+                    if result.is_ok() {
+                        result = Err(e);
+                    }
+                }
+            }
         }
         result
     });
@@ -590,21 +609,40 @@ mod tests {
     }
 
     /// A row group whose encoding fails or panics fails the whole write: the error comes back
-    /// (no hang waiting for the group) and no file of the commit is left, finished or not.
+    /// (no hang waiting for the group) and no file of the commit is left, finished or not. The
+    /// large part is written first: a failure in the small part comes after the large one has
+    /// been footed and fsynced (on its own thread), which must then be removed too.
     #[test]
     fn a_failing_or_panicking_row_group_leaves_no_file() {
         let c = ctx(16, 8);
         let (small, large) = (curves(7), curves(90));
         let root = tempfile::tempdir().unwrap();
+        let cases = [
+            (false, 1, 0),
+            (false, 2, 0),
+            (false, 2, 3),
+            (false, 3, 5),
+            (true, 1, 0),
+            (true, 2, 0),
+            (true, 3, 1),
+        ];
         for (case, panics) in [("error", false), ("panic", true)] {
-            for (threads, bad) in [(1, 0), (2, 0), (2, 3), (3, 5)] {
-                let dir = root.path().join(format!("{case}-{threads}-{bad}"));
+            for (in_small, threads, bad) in cases {
+                let dir = root
+                    .path()
+                    .join(format!("{case}-{in_small}-{threads}-{bad}"));
                 staging(&dir);
                 let mut next = 1;
-                let small_part = plan_part(&c, &dir, &mut next, &small).unwrap().unwrap();
+                let mut small_part = plan_part(&c, &dir, &mut next, &small).unwrap().unwrap();
                 let mut large_part = plan_part(&c, &dir, &mut next, &large).unwrap().unwrap();
-                // The large part is written first; group `bad` of it fails.
-                large_part.tasks[bad] = Box::new(move || {
+                assert!(small_part.tasks.len() > 1 && large_part.tasks.len() > 5);
+                // Group `bad` of one of the parts fails.
+                let target = if in_small {
+                    &mut small_part
+                } else {
+                    &mut large_part
+                };
+                target.tasks[bad] = Box::new(move || {
                     if panics {
                         panic!("encoder panics");
                     }
@@ -620,7 +658,11 @@ mod tests {
                     std::fs::read_dir(writer_staging_dir(&dir, crate::layout::MAIN_WRITER))
                         .unwrap()
                         .collect();
-                assert!(left.is_empty(), "{case}, {threads} threads: {left:?}");
+                assert!(
+                    left.is_empty(),
+                    "{case} in the {} part, {threads} threads: {left:?}",
+                    if in_small { "small" } else { "large" }
+                );
             }
         }
     }
