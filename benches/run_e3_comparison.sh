@@ -145,8 +145,23 @@ print(pq.read_metadata(p + ".parquet").num_rows if os.path.isfile(p + ".parquet"
 done
 
 # ---------------------------------------------------------------- report
+# The host, since the figures depend on it (an AVX-512 and an AVX2-only host of this workplace gave 8.3x and
+# 5.6-6.3x with the same engine): CPU model, and the state-space lane path the engine picks (the same test
+# as its Isa::detect: FMA with AVX-512F, else FMA with AVX2, else the baseline path).
+host() {
+  local model flags isa tpc
+  model=$(grep -m1 '^model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2- | sed 's/^ *//')
+  flags=" $(grep -m1 '^flags' /proc/cpuinfo 2>/dev/null | cut -d: -f2-) "
+  isa=baseline
+  if [[ $flags == *" fma "* && $flags == *" avx512f "* ]]; then isa=avx512
+  elif [[ $flags == *" fma "* && $flags == *" avx2 "* ]]; then isa=avx2; fi
+  tpc=$(lscpu 2>/dev/null | sed -n 's/^Thread(s) per core: *//p')
+  echo "host: ${model:-unknown CPU} ($(uname -m)), $(nproc) CPUs${tpc:+, $tpc thread(s) per core}, engine lane path: $isa"
+}
+
 echo
 echo "== bench-e3 on $(nproc) cores, best of $REPEAT (load average now: $(cut -d' ' -f1-3 /proc/loadavg))"
+host
 b_tps=0 b_tps_wall=0 b_cfg=""
 for ((c = 0; c < ${#CONFIGS[@]}; c++)); do
   # shellcheck disable=SC2086

@@ -410,9 +410,14 @@ impl<'s> Executor<'s> {
         }
         let n_batches = batches.len();
         let study = self.study;
+        // One batch per rayon task. Left to itself rayon cut the batches into four runs of
+        // consecutive batches on two threads (bench-e3: 16 batches, 10-20 ms, each), and a run,
+        // once started, cannot be stolen: the thread that finished first idled until the other's
+        // run ended, at the end of every chunk (a fifth of the workers' time in a bench-e3 run).
         let mut lists: Vec<Vec<(u64, R)>> = self.pool.install(|| {
             batches
                 .into_par_iter()
+                .with_max_len(1)
                 .map(|b| self.run_batch(study, b).into_iter().map(mapped).collect())
                 .collect()
         });
