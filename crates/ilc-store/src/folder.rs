@@ -106,6 +106,18 @@ pub struct Recovery {
 /// folder, its temporary manifest) and files that are no part file of any writer are cleaned up, so
 /// writers of other namespaces can be committing meanwhile.
 pub(crate) fn recover(dir: &Path, id: &str, own: &Manifest, all: &Manifest) -> Result<Recovery> {
+    recover_leaving(dir, id, own, all, &HashSet::new())
+}
+
+/// [`recover`], leaving the files in `leave` alone (unlisted files that the caller removes
+/// itself: a fresh start's old parts, see [`crate::ResultsWriter::open`]).
+pub(crate) fn recover_leaving(
+    dir: &Path,
+    id: &str,
+    own: &Manifest,
+    all: &Manifest,
+    leave: &HashSet<PathBuf>,
+) -> Result<Recovery> {
     let mut rec = Recovery::default();
     let sdir = writer_staging_dir(dir, id);
     std::fs::create_dir_all(&sdir).map_err(io_err("create", &sdir))?;
@@ -132,7 +144,7 @@ pub(crate) fn recover(dir: &Path, id: &str, own: &Manifest, all: &Manifest) -> R
         for entry in std::fs::read_dir(&tdir).map_err(io_err("list", &tdir))? {
             let entry = entry.map_err(io_err("list", &tdir))?;
             let name = entry.file_name().to_string_lossy().into_owned();
-            if listed.contains(name.as_str()) {
+            if listed.contains(name.as_str()) || leave.contains(&entry.path()) {
                 continue;
             }
             if entry
@@ -234,7 +246,17 @@ pub(crate) fn recover(dir: &Path, id: &str, own: &Manifest, all: &Manifest) -> R
 /// Remove committed-looking files of namespaces that no live manifest lists (what a crash of `--fresh` or
 /// of compaction between its commit and its clean-up leaves). Only safe with every writer's lock held.
 pub(crate) fn remove_unlisted_parts(dir: &Path, all: &Manifest) -> Result<Vec<PathBuf>> {
-    let mut removed = Vec::new();
+    let files = unlisted_files(dir, all)?;
+    for path in &files {
+        remove_file(path)?;
+    }
+    Ok(files)
+}
+
+/// The files in the table folders of `dir` that `all` does not list (what
+/// [`remove_unlisted_parts`] removes).
+pub(crate) fn unlisted_files(dir: &Path, all: &Manifest) -> Result<Vec<PathBuf>> {
+    let mut found = Vec::new();
     for table in Table::ALL {
         let tdir = table_dir(dir, table);
         let listed: HashSet<&str> = all.parts(table).iter().map(|p| p.file.as_str()).collect();
@@ -249,12 +271,11 @@ pub(crate) fn remove_unlisted_parts(dir: &Path, all: &Manifest) -> Result<Vec<Pa
                 .map_err(io_err("stat", entry.path()))?
                 .is_file();
             if is_file && !listed.contains(name.as_str()) {
-                remove_file(&entry.path())?;
-                removed.push(entry.path());
+                found.push(entry.path());
             }
         }
     }
-    Ok(removed)
+    Ok(found)
 }
 
 /// Every writer id the folder knows of: those with a manifest file or a lock file (`main` first).

@@ -6,10 +6,13 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{io_err, Result, StoreError};
 use crate::folder::{
-    classify, known_writers, load_keys, recover, remove_unlisted_parts, FolderKind, Recovery,
+    classify, known_writers, load_keys, recover_leaving, unlisted_files, FolderKind, Recovery,
 };
 use crate::key::{job_key_hex, JobKey};
-use crate::layout::{fsync_dir, validate_writer_id, writer_staging_dir, MAIN_WRITER, MANIFEST_DIR};
+use crate::layout::{
+    fsync_dir, part_owner, remove_file, validate_writer_id, writer_staging_dir, MAIN_WRITER,
+    MANIFEST_DIR,
+};
 use crate::lock::{FolderLock, LockInfo};
 use crate::manifest::{
     manifest_writers, read_live_manifests, read_writer_manifest, remove_writer_manifest,
@@ -44,7 +47,8 @@ pub enum OpenMode {
     /// Keep committed jobs and add to them (the study hash must match).
     #[default]
     Resume,
-    /// Discard previous results (only in a recognisable results folder) and start over.
+    /// Discard previous results (only in a recognisable results folder) and start over (the old
+    /// parts are removed while the run starts; see [`ResultsWriter::open_as`]).
     Fresh,
 }
 
@@ -135,7 +139,43 @@ pub struct ResultsWriter {
     curves: Vec<CurveRows>,
     signals: Vec<SignalRows>,
     pending_rows: [usize; 3],
+    /// The removal of a fresh start's old parts, still running (see [`Self::open_as`]); waited for
+    /// before anything is written to the folder, and before the lock is released.
+    removing: Option<Removal>,
     lock: FolderLock,
+}
+
+/// Files being removed on a thread of their own.
+type Removal = std::thread::JoinHandle<Result<()>>;
+
+/// Removes `files` on a thread of its own (here, when no thread can be started).
+fn remove_in_background(files: Vec<PathBuf>) -> Result<Option<Removal>> {
+    let spawned = std::thread::Builder::new()
+        .name("ilc-store-remove".into())
+        .spawn({
+            let files = files.clone();
+            move || remove_all(&files)
+        });
+    match spawned {
+        Ok(handle) => Ok(Some(handle)),
+        Err(_) => remove_all(&files).map(|()| None),
+    }
+}
+
+fn remove_all(files: &[PathBuf]) -> Result<()> {
+    #[cfg(test)]
+    tests::removal_gate();
+    for path in files {
+        remove_file(path)?;
+    }
+    Ok(())
+}
+
+impl Drop for ResultsWriter {
+    /// Waits for a fresh start's old parts to be removed before the lock goes.
+    fn drop(&mut self) {
+        let _ = self.settle_removal();
+    }
 }
 
 impl ResultsWriter {
@@ -163,7 +203,9 @@ impl ResultsWriter {
     ///   a shard rerun under another shard count skips whatever any writer committed.
     /// - [`OpenMode::Fresh`] (only for `main`: [`StoreError::FreshNeedsMainWriter`] otherwise): takes every
     ///   other writer's lock too (refused while any is live), deletes their manifests, commits an empty
-    ///   `main` manifest, then deletes every old part.
+    ///   `main` manifest, then deletes every old part: the other writers' at once, `main`'s own on a
+    ///   thread of their own, which the first commit (and the writer's drop) waits for before it writes
+    ///   anything, so a big previous result does not hold up the run's start.
     /// - In both modes leftovers of this writer's crash are cleaned up (never read) and its committed parts
     ///   caught between commit and rename are rolled forward; other writers' files are left alone.
     pub fn open_as(
@@ -195,6 +237,8 @@ impl ResultsWriter {
             took_over_lock,
             ..OpenReport::default()
         };
+        // This writer's unlisted old parts that a fresh start removes in the background.
+        let mut old_parts: Vec<PathBuf> = Vec::new();
         let empty = || {
             Manifest::empty(
                 &spec.study_hash,
@@ -235,11 +279,22 @@ impl ResultsWriter {
                     m.next_part = p.next_part;
                 }
                 write_manifest(&dir, MAIN_WRITER, &m)?;
-                // Every old part of every namespace is now unlisted; remove them all under all locks.
-                report
-                    .recovery
-                    .removed
-                    .extend(remove_unlisted_parts(&dir, &m)?);
+                // Every old part of every namespace is now unlisted. Other writers' parts are
+                // removed now, under their locks; this writer's own (and stray files) on a thread
+                // of their own while the run starts (bench-e3: 8 ms, most of it the kernel
+                // evicting the old 12 MB curves part's pages). Nothing lists them any more, and
+                // the first commit waits for their removal before it writes anything, so no
+                // reader ever finds old and new parts side by side; a crash meanwhile leaves
+                // them to the next open's recovery (unlisted files of this namespace).
+                let (now, later): (Vec<PathBuf>, Vec<PathBuf>) =
+                    unlisted_files(&dir, &m)?.into_iter().partition(|path| {
+                        let name = path.file_name().map(|n| n.to_string_lossy());
+                        matches!(name.as_deref().and_then(part_owner), Some(o) if o != MAIN_WRITER)
+                    });
+                for path in &now {
+                    remove_file(path)?;
+                }
+                old_parts = later;
                 for id in known_writers(&dir)? {
                     if id != MAIN_WRITER {
                         let sdir = writer_staging_dir(&dir, &id);
@@ -302,7 +357,14 @@ impl ResultsWriter {
         };
         let live = read_live_manifests(&dir)?;
         let all = union_manifest(&dir, &live)?.unwrap_or_else(|| manifest.clone());
-        report.recovery = recover(&dir, writer, &manifest, &all)?;
+        let leave: HashSet<PathBuf> = old_parts.iter().cloned().collect();
+        report.recovery = recover_leaving(&dir, writer, &manifest, &all, &leave)?;
+        report.recovery.removed.extend(old_parts.iter().cloned());
+        let removing = if old_parts.is_empty() {
+            None
+        } else {
+            remove_in_background(old_parts)?
+        };
         let schemas = TableSchemas::new(spec.norms.clone(), spec.signals);
         let (committed, duplicates) = load_keys(&dir, &all, &schemas)?;
         if duplicates > 0 {
@@ -334,6 +396,7 @@ impl ResultsWriter {
             curves: Vec::new(),
             signals: Vec::new(),
             pending_rows: [0; 3],
+            removing,
             lock,
         };
         Ok((writer, report))
@@ -378,6 +441,18 @@ impl ResultsWriter {
     /// Jobs pushed but not yet committed.
     pub fn pending_jobs(&self) -> usize {
         self.jobs.len()
+    }
+
+    /// Waits for the removal of a fresh start's old parts; its error, if it failed.
+    fn settle_removal(&mut self) -> Result<()> {
+        match self.removing.take() {
+            None => Ok(()),
+            Some(handle) => handle.join().unwrap_or_else(|_| {
+                Err(StoreError::Internal {
+                    what: "removing the previous results' parts panicked".to_string(),
+                })
+            }),
+        }
     }
 
     /// Make room for `jobs` more jobs before the next commit (at most
@@ -430,6 +505,7 @@ impl ResultsWriter {
     /// commit point (moving parts into place, merging) is returned too, but the jobs are committed
     /// ([`ResultsWriter::is_committed`] says so) and the next open finishes the move.
     pub fn commit(&mut self) -> Result<CommitReport> {
+        self.settle_removal()?;
         let mut report = CommitReport {
             committed_jobs: self.committed.len() as u64,
             ..CommitReport::default()
@@ -582,4 +658,131 @@ fn drop_elsewhere<T: Send + 'static>(rows: T) {
     let _ = std::thread::Builder::new()
         .name("ilc-store-drop".into())
         .spawn(move || drop(rows));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::layout::table_dir;
+    use crate::record::JobRow;
+    use crate::schema::NormSet;
+    use std::sync::{Arc, Condvar, Mutex};
+    use std::time::Duration;
+
+    /// Closed: background removals wait for [`open_gate`] (a test's seam; `None` lets them go).
+    static GATE: Mutex<Option<Arc<(Mutex<bool>, Condvar)>>> = Mutex::new(None);
+
+    pub(super) fn removal_gate() {
+        let gate = GATE.lock().unwrap().clone();
+        if let Some(g) = gate {
+            let mut open = g.0.lock().unwrap();
+            while !*open {
+                open = g.1.wait(open).unwrap();
+            }
+        }
+    }
+
+    fn spec() -> ResultsSpec {
+        ResultsSpec {
+            study_text: "text".into(),
+            study_hash: "hash".into(),
+            tool_version: "test".into(),
+            norms: NormSet::new(["l2"]).unwrap(),
+            signals: crate::schema::SignalLayout {
+                outputs: 1,
+                inputs: 1,
+            },
+        }
+    }
+
+    fn record(key: JobKey) -> JobRecord {
+        JobRecord {
+            job: JobRow {
+                job_key: key,
+                final_err: vec![None],
+                best_err: vec![None],
+                termination: "max_trials".into(),
+                ..JobRow::default()
+            },
+            curve: None,
+            signals: Vec::new(),
+        }
+    }
+
+    /// A fresh start removes the previous results' parts while the run goes on (they are still
+    /// there after the open, with the removal held back), and its first commit waits for the
+    /// removal before it writes anything.
+    #[test]
+    fn a_fresh_start_removes_old_parts_in_the_background_and_commits_after_them() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("out");
+        let open = |mode| ResultsWriter::open(&dir, spec(), mode, WriterOptions::default());
+        let (mut w, _) = open(OpenMode::Fresh).unwrap();
+        w.push(record(1)).unwrap();
+        w.finish().unwrap();
+        let old: Vec<PathBuf> = std::fs::read_dir(table_dir(&dir, Table::Jobs))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(old.len(), 1);
+
+        /// Opens the gate when dropped, so a failed assertion ends the test instead of leaving
+        /// the writer's drop waiting for the removal.
+        struct Opener(Arc<(Mutex<bool>, Condvar)>);
+        impl Opener {
+            fn open(&self) {
+                *GATE.lock().unwrap_or_else(|p| p.into_inner()) = None;
+                *self.0 .0.lock().unwrap_or_else(|p| p.into_inner()) = true;
+                self.0 .1.notify_all();
+            }
+        }
+        impl Drop for Opener {
+            fn drop(&mut self) {
+                self.open();
+            }
+        }
+        let gate = Opener(Arc::new((Mutex::new(false), Condvar::new())));
+        *GATE.lock().unwrap() = Some(Arc::clone(&gate.0));
+        let (mut w, report) = open(OpenMode::Fresh).unwrap();
+        assert_eq!(report.discarded_jobs, 1);
+        assert!(report.recovery.removed.contains(&old[0]));
+        assert!(
+            old[0].exists(),
+            "removed in the background, not by the open"
+        );
+        w.push(record(2)).unwrap();
+        std::thread::scope(|s| {
+            let commit = s.spawn(|| w.commit());
+            std::thread::sleep(Duration::from_millis(200));
+            let waited = !commit.is_finished();
+            gate.open();
+            commit.join().unwrap().unwrap();
+            assert!(waited, "the commit waits for the removal");
+        });
+        assert!(!old[0].exists());
+        w.finish().unwrap();
+        let (w, report) = open(OpenMode::Resume).unwrap();
+        assert_eq!(report.resumed_jobs, 1);
+        assert!(w.is_committed(2) && !w.is_committed(1));
+        drop(w);
+
+        // A writer dropped without a commit waits for the removal too (before its lock goes).
+        let old: Vec<PathBuf> = std::fs::read_dir(table_dir(&dir, Table::Jobs))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(old.len(), 1);
+        let gate = Opener(Arc::new((Mutex::new(false), Condvar::new())));
+        *GATE.lock().unwrap() = Some(Arc::clone(&gate.0));
+        let (w, _) = open(OpenMode::Fresh).unwrap();
+        std::thread::scope(|s| {
+            let dropped = s.spawn(move || drop(w));
+            std::thread::sleep(Duration::from_millis(200));
+            let waited = !dropped.is_finished();
+            gate.open();
+            dropped.join().unwrap();
+            assert!(waited, "the drop waits for the removal");
+        });
+        assert!(!old[0].exists());
+    }
 }

@@ -108,6 +108,27 @@ fn leftovers_of_an_interrupted_first_open_do_not_make_a_folder_foreign() {
     assert!(report.created);
 }
 
+/// A fresh start's old parts are gone once the writer is, even if it never committed (its drop
+/// waits for their removal, so the next writer of the folder never meets them half-removed).
+#[test]
+fn a_fresh_writer_dropped_without_a_commit_leaves_no_old_part() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    write_jobs(&dir, spec("old", SISO), 0..10);
+    let old_parts: Vec<_> = Table::ALL
+        .iter()
+        .flat_map(|t| ResultsReader::open(&dir).unwrap().part_paths(*t))
+        .collect();
+    assert!(!old_parts.is_empty());
+    let (w, _) =
+        ResultsWriter::open(&dir, spec("new", SISO), OpenMode::Fresh, small_options()).unwrap();
+    drop(w);
+    assert!(old_parts.iter().all(|p| !p.exists()), "old parts deleted");
+    let r = ResultsReader::open(&dir).unwrap();
+    assert_eq!(r.manifest().study_hash, "new");
+    assert!(r.committed_keys().unwrap().is_empty());
+}
+
 #[test]
 fn fresh_discards_previous_results_of_any_study_but_nothing_else() {
     let tmp = tempfile::tempdir().unwrap();
@@ -123,13 +144,22 @@ fn fresh_discards_previous_results_of_any_study_but_nothing_else() {
     let (mut w, report) =
         ResultsWriter::open(&dir, spec("new", SISO), OpenMode::Fresh, small_options()).unwrap();
     assert_eq!((report.discarded_jobs, report.resumed_jobs), (10, 0));
+    for p in &old_parts {
+        assert!(
+            report.recovery.removed.contains(p),
+            "{p:?} reported removed"
+        );
+    }
+    // They are removed on a thread of their own while the run starts; the first commit waits
+    // for that before it writes anything.
+    w.push(record(3, SISO)).unwrap();
+    w.commit().unwrap();
     assert!(old_parts.iter().all(|p| !p.exists()), "old parts deleted");
     assert_eq!(
         std::fs::read(dir.join("notes.md")).unwrap(),
         b"my notes",
         "files outside the tables are kept"
     );
-    w.push(record(3, SISO)).unwrap();
     w.finish().unwrap();
     let r = ResultsReader::open(&dir).unwrap();
     assert_eq!(r.manifest().study_hash, "new");

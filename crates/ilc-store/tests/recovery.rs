@@ -264,9 +264,11 @@ fn a_damaged_committed_part_is_reported_with_its_path() {
         ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Resume, small_options()).unwrap_err();
     assert!(matches!(err, StoreError::CorruptManifest { .. }), "{err}");
     // ... which --fresh may replace, because the folder is still recognisably ours.
-    let (_w, report) =
+    let (w, report) =
         ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Fresh, small_options()).unwrap();
     assert_eq!(report.resumed_jobs, 0);
+    // The old parts are removed on a thread of their own: gone once the writer is.
+    drop(w);
     assert!(!part.exists());
 }
 
@@ -417,9 +419,10 @@ fn a_manifest_naming_a_part_outside_the_folder_is_corrupt_and_nothing_outside_is
         std::fs::read(&part).unwrap()
     );
     // --fresh still starts the folder over (it is recognisably ours), and leaves outside.parquet alone.
-    let (_w, report) =
+    let (w, report) =
         ResultsWriter::open(&dir, spec("h", SISO), OpenMode::Fresh, small_options()).unwrap();
     assert_eq!(report.resumed_jobs, 0);
+    drop(w);
     assert!(outside.exists());
 }
 
