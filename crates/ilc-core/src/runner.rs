@@ -912,13 +912,6 @@ impl JobState {
             let seen = if v.is_finite() { hist.3.max(v) } else { hist.3 };
             *hist = (hist.0, hist.2, v, seen);
         }
-        out.max_ratio = out
-            .ratio_checks
-            .iter()
-            .map(|c| c.max_ratio)
-            .fold(f64::NAN, f64::max);
-        out.violations = out.ratio_checks.iter().map(|c| c.violations).sum();
-        out.violations_paper = out.ratio_checks.iter().map(|c| c.violations_paper).sum();
         // Stop rules: divergence, tolerance, trial budget.
         let sup = match st.sup_idx {
             Some(k) => out.curves[k][trial - 1],
@@ -951,6 +944,14 @@ impl JobState {
     /// Ends the job after `trial` with termination `t`.
     pub(crate) fn finish(&mut self, t: Termination, trial: usize) {
         let out = &mut self.outcome;
+        // The theorem check's totals over its norms (each check's own counts are per trial).
+        out.max_ratio = out
+            .ratio_checks
+            .iter()
+            .map(|c| c.max_ratio)
+            .fold(f64::NAN, f64::max);
+        out.violations = out.ratio_checks.iter().map(|c| c.violations).sum();
+        out.violations_paper = out.ratio_checks.iter().map(|c| c.violations_paper).sum();
         if matches!(
             t,
             Termination::DivergedNonFinite { .. } | Termination::DivergedThreshold { .. }
