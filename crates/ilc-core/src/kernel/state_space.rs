@@ -235,13 +235,13 @@ trait PerIsa {
     const AVX512: usize;
 }
 
-/// The width of the runner's full lane blocks, per instruction set. With AVX-512 a lane vector
-/// of 32 lanes is 4 zmm registers (16 lanes made the pass latency-bound, no faster per lane).
-/// With AVX2 it would be 8 of the 16 ymm registers and the pass spilled: 16 lanes (4 ymm) took
-/// `runner_cpu 20 201` from a median of 403 to 277 ns per trial (minimum 326 to 255) on an AMD
-/// EPYC Zen 3 host (20 interleaved pairs). Lanes never interact, so results do not depend on
-/// it. Each vector path's lane trials are compiled only for its own width and the tail's
-/// (`lane_trial::lane_path_compiled`).
+/// The width of the full lane blocks, per instruction set: of the runner's lane path and of the
+/// kernel's own passes. With AVX-512 a lane vector of 32 lanes is 4 zmm registers (16 lanes made
+/// the runner's pass latency-bound, no faster per lane). With AVX2 it would be 8 of the 16 ymm
+/// registers and the passes spilled: 16 lanes (4 ymm) took `runner_cpu 20 201` from a median of
+/// 403 to 277 ns per trial (minimum 326 to 255) on an AMD EPYC Zen 3 host (20 interleaved
+/// pairs). Lanes never interact, so results do not depend on it. Each vector path is compiled
+/// only for its own width and the tail's (`lane_trial::lane_path_compiled`).
 struct RunnerLanes;
 
 impl PerIsa for RunnerLanes {
@@ -394,7 +394,7 @@ isa_dispatch!(
         out: MatMut<'_, f64>,
         c0: usize,
         width: usize,
-    )
+    ) if lane_trial::lane_path_compiled
 );
 
 mod lane_trial;
@@ -407,8 +407,9 @@ pub(crate) use lane_trial::{LaneBlock, LaneLaw};
 pub struct StateSpaceLanes {
     k: Coefficients,
     isa: Isa,
-    /// Buffers of the full blocks and of the tail blocks.
+    /// Buffers of the full blocks ([`RunnerLanes`] wide: 32 or 16 lanes) and of the tail blocks.
     full: Workspace<LANES>,
+    narrow: Workspace<NARROW_LANES>,
     tail: Workspace<TAIL_LANES>,
 }
 
@@ -804,14 +805,16 @@ impl StateSpaceLanes {
             },
             isa: Isa::detect(),
             full: Workspace::new(),
+            narrow: Workspace::new(),
             tail: Workspace::new(),
         })
     }
 
     /// One pass over the samples for every column: the recursion of the module docs with
     /// inputs `w` (N r x J, absent = zero) and references `r` (N m x J, absent = zero);
-    /// `base` is added to the result when given. Full blocks of [`LANES`] jobs, then blocks of
-    /// [`TAIL_LANES`]; a lane's arithmetic is the same in either.
+    /// `base` is added to the result when given. Full blocks of [`RunnerLanes`] jobs (32 with
+    /// AVX-512, 16 otherwise), then blocks of [`TAIL_LANES`]; a lane's arithmetic is the same in
+    /// every one.
     fn run(
         &mut self,
         mode: Mode,
@@ -823,17 +826,34 @@ impl StateSpaceLanes {
         let (k, isa) = (&self.k, self.isa);
         let pass = Pass { mode, w, r, base };
         let j = out.ncols();
-        let mut c0 = 0;
-        while j - c0 >= LANES {
-            block(isa, k, &mut self.full, pass, out.as_mut(), c0, LANES);
-            c0 += LANES;
-        }
+        let mut c0 = if isa.select::<RunnerLanes>() == LANES {
+            full_blocks(isa, k, &mut self.full, pass, out.as_mut())
+        } else {
+            full_blocks(isa, k, &mut self.narrow, pass, out.as_mut())
+        };
         while c0 < j {
             let width = TAIL_LANES.min(j - c0);
             block(isa, k, &mut self.tail, pass, out.as_mut(), c0, width);
             c0 += width;
         }
     }
+}
+
+/// The leading full blocks of `W` columns of a pass, in `ws`; returns the columns they took.
+fn full_blocks<const W: usize>(
+    isa: Isa,
+    k: &Coefficients,
+    ws: &mut Workspace<W>,
+    pass: Pass<'_>,
+    mut out: MatMut<'_, f64>,
+) -> usize {
+    let j = out.ncols();
+    let mut c0 = 0;
+    while j - c0 >= W {
+        block(isa, k, ws, pass, out.as_mut(), c0, W);
+        c0 += W;
+    }
+    c0
 }
 
 impl TrialKernel for StateSpaceLanes {

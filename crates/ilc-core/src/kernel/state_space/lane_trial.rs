@@ -586,10 +586,11 @@ fn run<S: Shape, const W: usize, const G: usize>(
     }
 }
 
-/// Whether the lane trials of `w`-lane blocks are compiled for `isa`'s vector path: for the
-/// blocks the runner uses there (full blocks of [`RunnerLanes`] lanes, and the tail blocks). The
-/// other pairs (AVX2 with 32 lanes, AVX-512 with 16) run the baseline path, which gives the
-/// same bits: compiling every width for every path doubled ilc-core's release build time.
+/// Whether blocks of `w` lanes are compiled for `isa`'s vector path, the runner's lane trials and
+/// the kernel's passes alike: for the blocks they use there (full blocks of [`RunnerLanes`]
+/// lanes, and the tail blocks). The other pairs (AVX2 with 32 lanes, AVX-512 with 16) run the
+/// baseline path, which gives the same bits: compiling every width for every path doubled
+/// ilc-core's release build time.
 pub(super) const fn lane_path_compiled(isa: Isa, w: usize) -> bool {
     w == TAIL_LANES || w == isa.select::<RunnerLanes>()
 }
