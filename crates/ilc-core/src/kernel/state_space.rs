@@ -11,9 +11,10 @@
 //!
 //! which is e = S r - T w exactly (forward substitution of the lifted system, sample by sample).
 //!
-//! Jobs advance [`LANES`] at a time. A block of job columns is first transposed into lane-major
-//! workspaces (sample-major rows of `LANES` jobs), the recursion then runs on contiguous
-//! `[f64; LANES]` arrays that the compiler turns into SIMD instructions (the per-sample chain
+//! Jobs advance in blocks of [`LANES`] (with AVX-512) or [`NARROW_LANES`] (otherwise). A block of
+//! job columns is first transposed into lane-major workspaces (sample-major rows of a block's
+//! jobs), the recursion then runs on contiguous `[f64; W]` arrays that the compiler turns into
+//! SIMD instructions (the per-sample chain
 //! C x -> e -> u -> x' of one job is serial, so many independent lanes are what keeps the FMA
 //! units busy), and the result is transposed back. The common small shapes (n <= 4 states, SISO,
 //! and 2 x 2 with n <= 4) are monomorphised, so their loops are fully unrolled with no bounds
@@ -29,11 +30,11 @@ use faer::{MatMut, MatRef, Par};
 
 pub(super) const NAME: &str = "state-space";
 
-/// Jobs advanced together in one full lane block: of the kernel's passes always, of the
-/// runner's lane path with AVX-512 (see `StateSpaceLanes::runner_lanes`).
+/// Jobs advanced together in one full lane block with AVX-512, by the kernel's passes and the
+/// runner's lane path alike (see `RunnerLanes`).
 pub const LANES: usize = 32;
 
-/// Jobs in one full block of the runner's lane path without AVX-512 (see `RunnerLanes`).
+/// Jobs in one full lane block without AVX-512 (see `RunnerLanes`).
 pub(crate) const NARROW_LANES: usize = 16;
 
 /// Width of the blocks that take the jobs left over after the full blocks (a lone job pays for
