@@ -272,7 +272,7 @@ struct Finished {
     /// Plan index (for the message about a repeated job).
     index: u64,
     trials: u64,
-    /// [`ilc_core::Termination::code`].
+    /// ilc-core's `Termination::code`.
     termination: &'static str,
     converged: bool,
     diverged: bool,
