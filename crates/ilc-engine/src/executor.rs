@@ -413,7 +413,8 @@ impl<'s> Executor<'s> {
         // One batch per rayon task. Left to itself rayon cut the batches into four runs of
         // consecutive batches on two threads (bench-e3: 16 batches, 10-20 ms, each), and a run,
         // once started, cannot be stolen: the thread that finished first idled until the other's
-        // run ended, at the end of every chunk (a fifth of the workers' time in a bench-e3 run).
+        // run ended, at the end of every chunk (2.5-17% of a bench-e3 chunk's batch phase; 0.2-5%
+        // one batch per task).
         let mut lists: Vec<Vec<(u64, R)>> = self.pool.install(|| {
             batches
                 .into_par_iter()

@@ -247,10 +247,16 @@ pub(crate) fn recover_leaving(
 /// of compaction between its commit and its clean-up leaves). Only safe with every writer's lock held.
 pub(crate) fn remove_unlisted_parts(dir: &Path, all: &Manifest) -> Result<Vec<PathBuf>> {
     let files = unlisted_files(dir, all)?;
-    for path in &files {
+    remove_files(&files)?;
+    Ok(files)
+}
+
+/// Removes `files` (those already gone are fine), stopping at the first error.
+pub(crate) fn remove_files(files: &[PathBuf]) -> Result<()> {
+    for path in files {
         remove_file(path)?;
     }
-    Ok(files)
+    Ok(())
 }
 
 /// The files in the table folders of `dir` that `all` does not list (what

@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{io_err, Result, StoreError};
 use crate::folder::{
-    classify, known_writers, load_keys, recover_leaving, unlisted_files, FolderKind, Recovery,
+    classify, known_writers, load_keys, recover_leaving, remove_files, unlisted_files, FolderKind,
+    Recovery,
 };
 use crate::key::{job_key_hex, JobKey};
 use crate::layout::{
-    fsync_dir, part_owner, remove_file, validate_writer_id, writer_staging_dir, MAIN_WRITER,
-    MANIFEST_DIR,
+    fsync_dir, part_owner, validate_writer_id, writer_staging_dir, MAIN_WRITER, MANIFEST_DIR,
 };
 use crate::lock::{FolderLock, LockInfo};
 use crate::manifest::{
@@ -162,13 +162,11 @@ fn remove_in_background(files: Vec<PathBuf>) -> Result<Option<Removal>> {
     }
 }
 
+/// [`remove_files`], held back in tests by their gate.
 fn remove_all(files: &[PathBuf]) -> Result<()> {
     #[cfg(test)]
     tests::removal_gate();
-    for path in files {
-        remove_file(path)?;
-    }
-    Ok(())
+    remove_files(files)
 }
 
 impl Drop for ResultsWriter {
@@ -291,9 +289,7 @@ impl ResultsWriter {
                         let name = path.file_name().map(|n| n.to_string_lossy());
                         matches!(name.as_deref().and_then(part_owner), Some(o) if o != MAIN_WRITER)
                     });
-                for path in &now {
-                    remove_file(path)?;
-                }
+                remove_files(&now)?;
                 old_parts = later;
                 for id in known_writers(&dir)? {
                     if id != MAIN_WRITER {
@@ -669,7 +665,8 @@ mod tests {
     use std::sync::{Arc, Condvar, Mutex};
     use std::time::Duration;
 
-    /// Closed: background removals wait for [`open_gate`] (a test's seam; `None` lets them go).
+    /// While set and closed, background removals wait until a test's `Opener` opens it (a test's
+    /// seam; `None` lets them go).
     static GATE: Mutex<Option<Arc<(Mutex<bool>, Condvar)>>> = Mutex::new(None);
 
     pub(super) fn removal_gate() {

@@ -824,10 +824,11 @@ impl StateSpaceLanes {
         base: Option<MatRef<'_, f64>>,
         mut out: MatMut<'_, f64>,
     ) {
+        let wide = self.runner_lanes() == LANES;
         let (k, isa) = (&self.k, self.isa);
         let pass = Pass { mode, w, r, base };
         let j = out.ncols();
-        let mut c0 = if isa.select::<RunnerLanes>() == LANES {
+        let mut c0 = if wide {
             full_blocks(isa, k, &mut self.full, pass, out.as_mut())
         } else {
             full_blocks(isa, k, &mut self.narrow, pass, out.as_mut())
