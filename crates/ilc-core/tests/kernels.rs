@@ -464,7 +464,9 @@ fn cost_model_choices() {
 /// one to ~1e-14 above), 4 trials: E3 at N = 20,000 (slowly varying Markov sequences: the plain
 /// FFT, H = 0 and one block), a coarsely sampled fast plant at N = 4000 (a fast initial decay:
 /// a short directly summed head, long tail blocks) and an unstable one growing by ~1e7 over
-/// N = 4000 (several tail blocks). No N x N matrix is built; agreement to 1e-9 relative.
+/// N = 4000 (several tail blocks), and a coupled two-input, two-output plant at N = 4000 (tail
+/// transforms and end cuts over several input channels). No N x N matrix is built; agreement
+/// to 1e-9 relative.
 #[test]
 fn fft_kernel_long_horizons_agree_with_state_space() {
     let fast = DiscretePlant::new(
@@ -483,15 +485,31 @@ fn fft_kernel_long_horizons_agree_with_state_space() {
         0.05,
     )
     .unwrap();
+    // Two inputs, two outputs, coupled, D = 0 (lead 1): the tail transforms and the end cuts
+    // over several input channels, the second input much larger than the first.
+    let mimo = DiscretePlant::new(
+        Mat::from_fn(3, 3, |i, j| {
+            [[0.6, 0.2, 0.0], [-0.1, 0.5, 0.3], [0.0, 0.1, -0.4]][i][j]
+        }),
+        Mat::from_fn(3, 2, |i, j| [[1.0, 0.0], [0.3, 1.0], [0.0, 0.5]][i][j]),
+        Mat::from_fn(2, 3, |i, j| [[1.0, 0.0, 0.5], [0.2, 1.0, 0.0]][i][j]),
+        Mat::zeros(2, 2),
+        0.05,
+    )
+    .unwrap();
     for (name, plant, n, k2) in [
         ("e3", e3(20_000), 20_000, 0.2),
         ("fast", fast, 4000, 0.2),
         ("growing", growing, 4000, 0.0),
+        ("mimo", mimo, 4000, 0.2),
     ] {
+        let m = plant.n_outputs();
         let gains = Gains::scalars(0.3, 0.1, k2, 0.0);
-        let law = Law::Fast.normalise(&gains, 1, 1).unwrap();
+        let law = Law::Fast.normalise(&gains, m, m).unwrap();
         let op = Operator::new_structured(&plant, n, Lead::Auto, &law.k2).unwrap();
-        let yd = Mat::from_fn(n, 1, |i, _| (10.0 * i as f64 / n as f64).sin());
+        let yd = Mat::from_fn(n, m, |i, a| {
+            (1.0 + 9.0 * a as f64) * ((10.0 + 7.0 * a as f64) * i as f64 / n as f64).sin()
+        });
         let settings = record_all(4);
         let jobs: Vec<JobInput<'_>> = (0..2)
             .map(|k| JobInput {
@@ -524,8 +542,9 @@ fn fft_kernel_long_horizons_agree_with_state_space() {
         }
         eprintln!(
             "{name}: N = {n}, (H, B) = {partition:?}, columns (direct, transforms) = {:?}, \
-             2 jobs x 4 trials in {elapsed:?}, fft vs state-space {worst:e}",
-            fft.columns_run()
+             end cuts {}, 2 jobs x 4 trials in {elapsed:?}, fft vs state-space {worst:e}",
+            fft.columns_run(),
+            fft.end_cuts_run()
         );
         assert!(worst < 1e-9, "{name}: fft vs state-space {worst:e}");
     }
