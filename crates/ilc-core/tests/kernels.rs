@@ -460,6 +460,44 @@ fn cost_model_choices() {
     }
 }
 
+/// Two copies of E3, the second's state also seen by the first output (D = I), on N samples
+/// over [0, 2]: slowly varying Markov sequences, as E3's.
+fn e3_mimo(n: usize) -> DiscretePlant {
+    ContinuousPlant::from_rows(
+        &[
+            vec![-2.0, 3.0, 0.0, 0.0],
+            vec![0.0, 1.0, 0.0, 0.0],
+            vec![0.0, 0.0, -2.0, 3.0],
+            vec![0.0, 0.0, 0.0, 1.0],
+        ],
+        &[
+            vec![1.0, 0.0],
+            vec![0.0, 0.0],
+            vec![0.0, 1.0],
+            vec![0.0, 0.0],
+        ],
+        &[vec![2.0, 0.0, 0.5, 0.0], vec![0.0, 0.0, 2.0, 0.0]],
+        &[vec![1.0, 0.0], vec![0.0, 1.0]],
+    )
+    .unwrap()
+    .zoh(2.0 / (n - 1) as f64)
+    .unwrap()
+}
+
+/// Two inputs, two outputs, three states, coupled, D = 0 (lead 1), sampled at 0.05.
+fn coupled_mimo() -> DiscretePlant {
+    DiscretePlant::new(
+        Mat::from_fn(3, 3, |i, j| {
+            [[0.6, 0.2, 0.0], [-0.1, 0.5, 0.3], [0.0, 0.1, -0.4]][i][j]
+        }),
+        Mat::from_fn(3, 2, |i, j| [[1.0, 0.0], [0.3, 1.0], [0.0, 0.5]][i][j]),
+        Mat::from_fn(2, 3, |i, j| [[1.0, 0.0, 0.5], [0.2, 1.0, 0.0]][i][j]),
+        Mat::zeros(2, 2),
+        0.05,
+    )
+    .unwrap()
+}
+
 /// Long horizons by the FFT kernel against the state-space kernel (which agrees with the dense
 /// one to ~1e-14 above), 4 trials: E3 at N = 20,000 (slowly varying Markov sequences: the plain
 /// FFT, H = 0 and one block), a coarsely sampled fast plant at N = 4000 (a fast initial decay:
@@ -485,18 +523,9 @@ fn fft_kernel_long_horizons_agree_with_state_space() {
         0.05,
     )
     .unwrap();
-    // Two inputs, two outputs, coupled, D = 0 (lead 1): the tail transforms and the end cuts
-    // over several input channels, the second input much larger than the first.
-    let mimo = DiscretePlant::new(
-        Mat::from_fn(3, 3, |i, j| {
-            [[0.6, 0.2, 0.0], [-0.1, 0.5, 0.3], [0.0, 0.1, -0.4]][i][j]
-        }),
-        Mat::from_fn(3, 2, |i, j| [[1.0, 0.0], [0.3, 1.0], [0.0, 0.5]][i][j]),
-        Mat::from_fn(2, 3, |i, j| [[1.0, 0.0, 0.5], [0.2, 1.0, 0.0]][i][j]),
-        Mat::zeros(2, 2),
-        0.05,
-    )
-    .unwrap();
+    // Tail transforms over several input channels, the second reference much larger than the
+    // first.
+    let mimo = coupled_mimo();
     for (name, plant, n, k2) in [
         ("e3", e3(20_000), 20_000, 0.2),
         ("fast", fast, 4000, 0.2),
@@ -897,5 +926,51 @@ fn fft_inputs_ending_on_a_zero_crossing_get_an_end_cut() {
     }
     assert_eq!(fft.columns_run(), (0, 3), "every column by transforms");
     eprintln!("end cuts {}", fft.end_cuts_run());
+    assert_eq!(fft.end_cuts_run(), 3, "every column with an end cut");
+}
+
+/// The end cut on a plant with two inputs, where only the second input of a column crosses zero
+/// at its end (the first ends on its largest samples, which admits no cut by itself): one trial
+/// pass of the coupled MIMO plant (K2 = 0.2 I, N = 4000) on the FFT kernel as chosen, against
+/// the state-space kernel's pass; 1e-9 relative, every column by transforms with an end cut.
+#[test]
+fn fft_end_cut_follows_the_input_channel_that_crosses_zero() {
+    let n = 4000;
+    let k2 = Mat::from_fn(2, 2, |i, j| if i == j { 0.2 } else { 0.0 });
+    let op = Operator::new_structured(&e3_mimo(n), n, Lead::Auto, &k2).unwrap();
+    let last = (n - 1) as f64;
+    // Sample-major channels: row 2 i + k is input k at sample i. Input 0 rises to its end;
+    // input 1 is sin(k pi i / (N - 1)), ~1e-16 at i = N - 1.
+    let w = Mat::from_fn(2 * n, 3, |row, j| {
+        let (i, k) = (row / 2, row % 2);
+        let x = i as f64 / last;
+        if k == 0 {
+            (1.0 + x) * (1.0 + 0.1 * j as f64)
+        } else {
+            ((3 + 2 * j) as f64 * std::f64::consts::PI * x).sin()
+        }
+    });
+    let sr = Mat::from_fn(2 * n, 3, |i, j| (0.01 * (i + 5 * j) as f64).cos());
+    let mut fft = FftConvolution::new(&op);
+    let mut e_fft = Mat::<f64>::zeros(2 * n, 3);
+    let t0 = std::time::Instant::now();
+    fft.closed_loop(&op, w.as_ref(), sr.as_ref(), e_fft.as_mut(), Par::Seq);
+    let elapsed = t0.elapsed();
+    let mut ss = Kernel::StateSpace.instantiate(&op);
+    let mut e_ss = Mat::<f64>::zeros(2 * n, 3);
+    ss.closed_loop(&op, w.as_ref(), sr.as_ref(), e_ss.as_mut(), Par::Seq);
+    for c in 0..3 {
+        let scale = (0..2 * n).fold(0.0_f64, |a, i| a.max(e_ss[(i, c)].abs()));
+        let diff = (0..2 * n).fold(0.0_f64, |a, i| a.max((e_fft[(i, c)] - e_ss[(i, c)]).abs()));
+        eprintln!("column {c}: fft vs state-space {:e}", diff / scale);
+        assert!(diff / scale < 1e-9, "column {c}: {:e}", diff / scale);
+    }
+    eprintln!(
+        "partition {:?}, columns (direct, transforms) {:?}, end cuts {}, pass in {elapsed:?}",
+        fft.partition(),
+        fft.columns_run(),
+        fft.end_cuts_run()
+    );
+    assert_eq!(fft.columns_run(), (0, 3), "every column by transforms");
     assert_eq!(fft.end_cuts_run(), 3, "every column with an end cut");
 }

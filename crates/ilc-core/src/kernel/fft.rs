@@ -83,9 +83,11 @@
 //! admissible block. So where the blocks are still short, the samples t >= E of an end cut may
 //! be convolved with the tail lags directly ((N - H - E)^2 / 2 products) and the rule applied to
 //! the rest (samples from E on taken as zero). The cut is placed just after the largest sample of
-//! the last 16, 64, 256 or 1024 tail samples ([`END_CUTS`]), so the cut signal ends on a sample
-//! that no later one exceeds. The error bound holds as for T0: the blocks see a signal whose
-//! envelope is checked, and the rest is summed directly. The cut that admits the longest blocks
+//! the last 16, 64, 256 or 1024 tail samples ([`END_CUTS`]) of one input channel, so that
+//! channel's cut signal ends on a sample that no later one exceeds. Every input channel proposes
+//! its cuts: with several inputs, the one that drops at the end need not be the first. The error
+//! bound holds as for T0: the blocks see a signal whose envelope is checked (every channel's),
+//! and the rest is summed directly. The cut that admits the longest blocks
 //! with the last start tried is kept if, with its own best start, it lowers the estimated cost.
 //! The choice depends on the column alone, so batch independence holds.
 //!
@@ -346,16 +348,21 @@ impl FftConvolution {
                 if block < self.block {
                     // The cut that admits the longest blocks with the start constraint mostly
                     // lifted (the last start tried), then the starts again with that cut.
+                    // Each input channel proposes its own cuts: the one whose end drops is
+                    // not necessarily the first.
                     let mut cut = (rest, block);
+                    let channels: usize = terms.iter().map(|t| t.2).sum();
                     for len in END_CUTS {
                         if 4 * len > rest {
                             break;
                         }
-                        let e = self.end_cut(len);
-                        if e > last_start && e < rest {
-                            let b = self.input_block(terms, last_start, e);
-                            if b > cut.1 {
-                                cut = (e, b);
+                        for slot in 0..channels {
+                            let e = self.end_cut(slot, len);
+                            if e > last_start && e < rest && e != cut.0 {
+                                let b = self.input_block(terms, last_start, e);
+                                if b > cut.1 {
+                                    cut = (e, b);
+                                }
                             }
                         }
                     }
@@ -476,11 +483,12 @@ impl FftConvolution {
     }
 
     /// The end cut for a last stretch of `len` tail samples: one past the largest sample of the
-    /// column's first input channel among the last `len` (the last such sample), so that the
-    /// cut signal ends on a sample no later one exceeds.
-    fn end_cut(&self, len: usize) -> usize {
+    /// column's input channel `slot` ([`Self::input_magnitudes`]) among the last `len` (the
+    /// last such sample), so that this channel's cut signal ends on a sample no later one
+    /// exceeds.
+    fn end_cut(&self, slot: usize, len: usize) -> usize {
         let rest = self.n - self.head;
-        let mag = &self.in_mag[0][rest - len..rest];
+        let mag = &self.in_mag[slot][rest - len..rest];
         let mut at = len - 1;
         for (t, &v) in mag.iter().enumerate().rev() {
             if v > mag[at] {
