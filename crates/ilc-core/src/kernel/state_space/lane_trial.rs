@@ -410,7 +410,8 @@ fn next<S: Shape, const W: usize, const G: usize>(
     let w = &mut w[..ni];
     let mut rows = StepRows::split(sh, step_rows);
     rows.x.fill(zero);
-    blk.acc = NormAcc::new();
+    // `acc` is not cleared: the pass writes every sum it holds (the controllable and
+    // uncontrollable ones for lam > 0; for lam = 0 they keep the zeros of trial 1, unread).
     let LaneBlock {
         u,
         e_old,
