@@ -18,7 +18,9 @@ use std::process::{Child, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use assert_cmd::Command;
+use ilc_engine::{EngineOptions, Executor};
 use ilc_store::{read_manifest, CurveRows, JobRow, ResultsReader, SignalRows, Table};
+use ilc_study::Study;
 
 const BIN: &str = env!("CARGO_BIN_EXE_ilc-sweep");
 
@@ -724,35 +726,68 @@ fn interrupt_then_resume(reference: &Tables, out: &Path, sig: &str) {
     assert_only_committed_files(out);
 }
 
-/// SIGINT while the engine runs its last chunk (12,288 of 15,200 jobs committed): that chunk is
-/// finished, so the run is complete and exits 0, not 3 ("interrupted, rerun to resume").
+/// The number of jobs before the last chunk of a `--threads 2` run of `study`: the engine's own
+/// cut ([`Executor::chunks`], which depends only on the plan and the options, as the CLI sets
+/// them), so the test needs no assumption about chunk sizes (they follow the estimated work,
+/// which differs between the debug and the release fixture).
+fn jobs_before_last_chunk(study: &Path) -> usize {
+    let study = Study::from_file(study).expect("the fixture loads");
+    let exec = Executor::new(
+        &study,
+        EngineOptions {
+            threads: 2,
+            ..EngineOptions::default()
+        },
+    )
+    .expect("an executor");
+    let sizes: Vec<usize> = exec
+        .chunks(study.jobs(), |_| false)
+        .map(|c| c.len())
+        .collect();
+    assert_eq!(sizes.iter().sum::<usize>(), BIG_JOBS);
+    assert!(
+        sizes.len() >= 3,
+        "chunks {sizes:?}: too few to interrupt the last one"
+    );
+    BIG_JOBS - sizes[sizes.len() - 1]
+}
+
+/// SIGINT while the engine runs its last chunk: that chunk is finished, so the run is complete
+/// and exits 0, not 3 ("interrupted, rerun to resume"). With a commit after every chunk, the
+/// commit of the jobs before the last chunk comes after the engine took that chunk (it runs one
+/// chunk ahead of the commits), so the signal is sent once that commit is seen.
 fn interrupt_during_last_chunk(reference: &Tables, out: &Path) {
-    let mut child = spawn(&big(), out, &["--commit-every", "0.2", "--threads", "2"]);
+    let before_last = jobs_before_last_chunk(&big());
+    let mut child = spawn(
+        &big(),
+        out,
+        &["--commit-every", "0.000001", "--threads", "2"],
+    );
     let start = Instant::now();
-    loop {
+    let seen = loop {
         let done = read_manifest(out)
             .ok()
             .flatten()
-            .map_or(0, |m| m.committed_jobs);
-        if done >= 3 * 4096 {
-            break;
+            .map_or(0, |m| m.committed_jobs) as usize;
+        if done >= before_last {
+            break done;
         }
         assert!(
             child.try_wait().unwrap().is_none(),
             "finished before the last chunk was seen"
         );
         assert!(start.elapsed() < Duration::from_secs(120), "too slow");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let signalled = std::process::Command::new("kill")
-        .args(["-s", "INT", &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success();
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert_eq!(
+        seen, before_last,
+        "a commit at {seen} jobs; chunk ends were expected ({before_last} before the last)"
+    );
+    signal(&child, "INT");
     let o = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
     eprintln!(
-        "SIGINT in the last chunk (delivered: {signalled}): exit {:?}",
+        "SIGINT once {seen} of {BIG_JOBS} jobs (all before the last chunk) were committed: exit {:?}",
         o.status.code()
     );
     assert_eq!(o.status.code(), Some(0), "{stderr}");

@@ -229,6 +229,28 @@ impl<'s> Executor<'s> {
         self.options.threads
     }
 
+    /// The chunks a run of `jobs` (skipping those `done` says are done) takes from the plan, in
+    /// order: results, events and so commits arrive chunk by chunk, and a stop request takes
+    /// effect at the next chunk. A chunk holds at most [`EngineOptions::chunk_jobs`] jobs and
+    /// ends once its estimated work reaches [`EngineOptions::chunk_work`] times the thread
+    /// count; the first three are smaller (1/8, 1/4, 1/2 of both) so the workers start early.
+    /// The cut depends only on the plan and the options, never on timing.
+    pub fn chunks<I, D>(&self, jobs: I, done: D) -> Chunks<'s, I, D>
+    where
+        I: Iterator<Item = Job>,
+        D: Fn(&Job) -> bool,
+    {
+        Chunks {
+            jobs,
+            done,
+            case: CaseWork::new(self.study.kernel, &self.study.output),
+            chunk_jobs: self.options.chunk_jobs,
+            budget: self.options.chunk_work * self.options.threads.max(1) as f64,
+            ramp: 8.0,
+            skipped: 0,
+        }
+    }
+
     /// Runs `jobs` (skipping those `done` says are done) and calls `on_event` for every
     /// result, in plan order. Stops taking new chunks when `stop` is raised; the chunk in
     /// flight is finished and reported. An error from `on_event` stops the run and is
@@ -273,35 +295,17 @@ impl<'s> Executor<'s> {
             // runner, so planning the next chunk overlaps running this one.
             let (chunk_tx, chunk_rx) = sync_channel::<Vec<Job>>(1);
             let planner = scope.spawn(move || {
-                let mut jobs = jobs;
-                let mut skipped = 0u64;
-                let budget = self.options.chunk_work * self.options.threads.max(1) as f64;
-                // The first chunks are smaller (1/8, 1/4, 1/2 of the budget) so the workers
-                // start early; the ramp depends only on the plan, never on timing.
-                let mut ramp = 8.0;
-                let mut case = CaseWork::new(self.study.kernel, &self.study.output);
+                let mut chunks = self.chunks(jobs, done);
                 loop {
                     if stop.load(Ordering::SeqCst) {
-                        return skipped;
+                        return chunks.skipped;
                     }
-                    let cap = (self.options.chunk_jobs as f64 / ramp).ceil().max(1.0) as usize;
-                    let mut chunk = Vec::with_capacity(cap.min(4096));
-                    let mut work = 0.0;
-                    for job in jobs.by_ref() {
-                        if done(&job) {
-                            skipped += 1;
-                            continue;
-                        }
-                        work += case.of(&job).0;
-                        chunk.push(job);
-                        if chunk.len() >= cap || work * ramp >= budget {
-                            break;
-                        }
+                    let Some(chunk) = chunks.next() else {
+                        return chunks.skipped;
+                    };
+                    if chunk_tx.send(chunk).is_err() {
+                        return chunks.skipped;
                     }
-                    if chunk.is_empty() || chunk_tx.send(chunk).is_err() {
-                        return skipped;
-                    }
-                    ramp = (ramp / 2.0).max(1.0);
                 }
             });
             let map = &map;
@@ -576,6 +580,42 @@ impl<'s> Executor<'s> {
             }
         }
         out
+    }
+}
+
+/// A plan cut into the chunks [`Executor::run`] runs one after another (see
+/// [`Executor::chunks`]).
+pub struct Chunks<'s, I, D> {
+    jobs: I,
+    done: D,
+    case: CaseWork<'s>,
+    chunk_jobs: usize,
+    budget: f64,
+    ramp: f64,
+    /// Jobs skipped so far because `done` said they were done.
+    pub skipped: u64,
+}
+
+impl<I: Iterator<Item = Job>, D: Fn(&Job) -> bool> Iterator for Chunks<'_, I, D> {
+    type Item = Vec<Job>;
+
+    fn next(&mut self) -> Option<Vec<Job>> {
+        let cap = (self.chunk_jobs as f64 / self.ramp).ceil().max(1.0) as usize;
+        let mut chunk = Vec::with_capacity(cap.min(4096));
+        let mut work = 0.0;
+        for job in self.jobs.by_ref() {
+            if (self.done)(&job) {
+                self.skipped += 1;
+                continue;
+            }
+            work += self.case.of(&job).0;
+            chunk.push(job);
+            if chunk.len() >= cap || work * self.ramp >= self.budget {
+                break;
+            }
+        }
+        self.ramp = (self.ramp / 2.0).max(1.0);
+        (!chunk.is_empty()).then_some(chunk)
     }
 }
 

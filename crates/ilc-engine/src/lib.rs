@@ -59,4 +59,4 @@ pub mod executor;
 pub use cache::{OperatorCache, OperatorKey};
 pub use convert::ConvertError;
 pub use estimate::{job_work, plan_estimate, PlanEstimate};
-pub use executor::{EngineError, EngineOptions, Event, Executor, JobResult, RunStats};
+pub use executor::{Chunks, EngineError, EngineOptions, Event, Executor, JobResult, RunStats};

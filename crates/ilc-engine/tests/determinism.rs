@@ -263,3 +263,55 @@ fn skips_done_jobs_and_stops_on_request() {
     assert!(stats.stopped);
     assert_eq!(stats.jobs, 0);
 }
+
+/// [`Executor::chunks`] is the cut a run makes: its chunk sizes are those of the run's
+/// `ChunkDone` events; the first three chunks hold 1/8, 1/4 and 1/2 of `chunk_jobs`, the rest
+/// `chunk_jobs` (the last the remainder); skipped jobs are counted and take no room; and a work
+/// budget below one job's estimate cuts a chunk after every job.
+#[test]
+fn chunks_are_the_runs_cut_by_jobs_ramp_and_work() {
+    let study = study();
+    let total = study.job_count().unwrap() as usize;
+    let sizes_of = |options: EngineOptions, skip: bool| {
+        let exec = Executor::new(&study, options).unwrap();
+        let done = move |j: &ilc_study::Job| skip && j.index % 2 == 0;
+        let mut chunks = exec.chunks(study.jobs(), done);
+        let cut: Vec<usize> = chunks.by_ref().map(|c| c.len()).collect();
+        let skipped = chunks.skipped as usize;
+        let mut ran = Vec::new();
+        exec.run(study.jobs(), done, &AtomicBool::new(false), |ev| {
+            if let Event::ChunkDone { jobs, .. } = ev {
+                ran.push(jobs);
+            }
+            Ok::<(), ()>(())
+        })
+        .unwrap();
+        assert_eq!(cut, ran, "the run's chunks");
+        (cut, skipped)
+    };
+    let by_jobs = EngineOptions {
+        chunk_jobs: 16,
+        chunk_work: 1e30,
+        ..EngineOptions::default()
+    };
+    let expected = |n: usize| {
+        let mut sizes = Vec::new();
+        let mut left = n;
+        for cap in [2, 4, 8].into_iter().chain(std::iter::repeat(16)) {
+            if left == 0 {
+                break;
+            }
+            sizes.push(cap.min(left));
+            left -= cap.min(left);
+        }
+        sizes
+    };
+    assert_eq!(sizes_of(by_jobs.clone(), false), (expected(total), 0));
+    let kept = total / 2;
+    assert_eq!(sizes_of(by_jobs, true), (expected(kept), total - kept));
+    let by_work = EngineOptions {
+        chunk_work: 1e-9,
+        ..EngineOptions::default()
+    };
+    assert_eq!(sizes_of(by_work, false), (vec![1; total], 0));
+}
