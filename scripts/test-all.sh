@@ -1,13 +1,18 @@
 #!/usr/bin/env bash
 # The whole ilc-sweep test suite, from a fresh checkout: installs what the tests need (a Python venv for the
-# Parquet reader tests, the notebook and the NumPy baseline check), then runs every Rust test (unit, property,
-# snapshot, end-to-end, localhost-Slurm) and the doc tests. `.ci/run` calls exactly this script.
+# Parquet reader tests, the notebook and the NumPy baseline check), checks formatting and lints, then runs every
+# Rust test (unit, property, snapshot, end-to-end, localhost-Slurm) and the doc tests. `.ci/run` calls exactly this script.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
 
 echo "== formatting"
 cargo fmt --all -- --check
+
+# Lints as errors, every target (tests, benches, examples): a lint in test code went unnoticed
+# for a session while only a warm local cache was asked.
+echo "== lints (clippy --all-targets, warnings are errors)"
+cargo clippy --workspace --all-targets --quiet -- -D warnings
 
 echo "== python venv (.venv) for reader tests"
 if [ ! -x .venv/bin/python ]; then

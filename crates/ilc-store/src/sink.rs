@@ -470,7 +470,7 @@ impl EncodedGroups {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::record::CurveRows;
+    use crate::record::{CurveRows, JobRow};
     use crate::schema::{NormSet, SignalLayout};
 
     fn ctx(row_group_rows: usize, batch_rows: usize) -> WriteCtx {
@@ -515,6 +515,72 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    /// Sorted job rows of `jobs` jobs, every column varying, some null.
+    fn job_rows(jobs: u64) -> Vec<JobRow> {
+        (0..jobs)
+            .map(|j| {
+                let x = j as f64;
+                JobRow {
+                    job_key: u128::from(j) * 0x1_0000_0001,
+                    study: "sink".into(),
+                    plant: format!("plant{}", j % 3),
+                    reference: format!("ref{}", j % 2),
+                    law: ["fast", "p-type"][(j % 2) as usize].into(),
+                    lp1: (j % 2 == 0).then_some(0.1 * x),
+                    ld1: Some(0.2 * x),
+                    dt: 1e-3 * (1.0 + x),
+                    n_samples: 21 + j as u32,
+                    seed: u64::MAX - j,
+                    rho_bar: (j % 3 != 0).then_some(0.5 + x),
+                    theorem_holds: (j % 4 != 0).then_some(j % 3 == 0),
+                    trials_run: (j % 13) as u32,
+                    converged: j % 2 == 1,
+                    trials_to_tol: (j % 5 == 0).then_some(j as u32),
+                    termination: ["tolerance", "max_trials"][(j % 2) as usize].into(),
+                    final_err: vec![Some(x / 7.0), (j % 3 == 0).then_some(x)],
+                    best_err: vec![Some(x / 9.0), None],
+                    max_ratio: Some(x.sqrt()),
+                    kernel: (j % 5 != 0).then(|| "state-space".to_string()),
+                    error: (j % 7 == 0).then(|| format!("error {j}")),
+                    ..JobRow::default()
+                }
+            })
+            .collect()
+    }
+
+    /// The jobs table (45 columns, nulls, dictionaries, zstd) through the parallel commit path:
+    /// exactly the bytes of the streaming sink, whatever the thread count and row-group cut.
+    #[test]
+    fn planned_jobs_parts_are_the_bytes_of_the_streaming_sink() {
+        let rows = job_rows(50);
+        for (row_group_rows, batch_rows) in [(1000, 16), (30, 7), (10, 8)] {
+            let c = ctx(row_group_rows, batch_rows);
+            let root = tempfile::tempdir().unwrap();
+            let streamed_dir = root.path().join("streamed");
+            staging(&streamed_dir);
+            let mut next = 1;
+            let mut sink = PartSink::<JobRow>::new(&c, &streamed_dir, &mut next, u64::MAX);
+            for r in &rows {
+                sink.push(r.clone()).unwrap();
+            }
+            let streamed = sink.finish().unwrap();
+            let expected = std::fs::read(&streamed[0].tmp).unwrap();
+            for threads in [1, 2, 3] {
+                let dir = root.path().join(format!("planned-{threads}"));
+                staging(&dir);
+                let mut next = 1;
+                let planned = plan_part(&c, &dir, &mut next, &rows).unwrap().unwrap();
+                let staged = write_planned(&c, &dir, vec![planned], threads).unwrap();
+                assert_eq!(staged[0].entry.rows, 50);
+                assert!(
+                    std::fs::read(&staged[0].tmp).unwrap() == expected,
+                    "row groups of {row_group_rows}, batches of {batch_rows}, {threads} threads: \
+                     the files differ"
+                );
+            }
+        }
     }
 
     fn staging(dir: &Path) {

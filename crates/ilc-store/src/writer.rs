@@ -665,9 +665,12 @@ mod tests {
     use std::sync::{Arc, Condvar, Mutex};
     use std::time::Duration;
 
+    /// A gate: whether it is open, and the condition its waiters wait on.
+    type Gate = Arc<(Mutex<bool>, Condvar)>;
+
     /// While set and closed, background removals wait until a test's `Opener` opens it (a test's
     /// seam; `None` lets them go).
-    static GATE: Mutex<Option<Arc<(Mutex<bool>, Condvar)>>> = Mutex::new(None);
+    static GATE: Mutex<Option<Gate>> = Mutex::new(None);
 
     pub(super) fn removal_gate() {
         let gate = GATE.lock().unwrap().clone();
@@ -725,7 +728,7 @@ mod tests {
 
         /// Opens the gate when dropped, so a failed assertion ends the test instead of leaving
         /// the writer's drop waiting for the removal.
-        struct Opener(Arc<(Mutex<bool>, Condvar)>);
+        struct Opener(Gate);
         impl Opener {
             fn open(&self) {
                 *GATE.lock().unwrap_or_else(|p| p.into_inner()) = None;
