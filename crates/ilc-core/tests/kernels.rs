@@ -5,7 +5,7 @@ mod common;
 
 use common::Rng;
 use common::*;
-use faer::{Mat, Par};
+use faer::{Mat, MatRef, Par};
 use ilc_core::*;
 use proptest::prelude::*;
 
@@ -912,21 +912,41 @@ fn fft_inputs_ending_on_a_zero_crossing_get_an_end_cut() {
         }
     });
     let sr = Mat::from_fn(n, 3, |i, j| (0.01 * (i + 5 * j) as f64).cos());
-    let mut fft = FftConvolution::new(&op);
-    let mut e_fft = Mat::<f64>::zeros(n, 3);
-    fft.closed_loop(&op, w.as_ref(), sr.as_ref(), e_fft.as_mut(), Par::Seq);
-    let mut ss = Kernel::StateSpace.instantiate(&op);
-    let mut e_ss = Mat::<f64>::zeros(n, 3);
-    ss.closed_loop(&op, w.as_ref(), sr.as_ref(), e_ss.as_mut(), Par::Seq);
-    for c in 0..3 {
-        let scale = (0..n).fold(0.0_f64, |a, i| a.max(e_ss[(i, c)].abs()));
-        let diff = (0..n).fold(0.0_f64, |a, i| a.max((e_fft[(i, c)] - e_ss[(i, c)]).abs()));
+    let fft = fft_pass_against_state_space(&op, w.as_ref(), sr.as_ref());
+    assert_eq!(fft.columns_run(), (0, 3), "every column by transforms");
+    assert_eq!(fft.end_cuts_run(), 3, "every column with an end cut");
+}
+
+/// One closed-loop pass of the columns `w` (with `sr`) on the FFT kernel as chosen for `op`,
+/// against the state-space kernel's pass: every column within 1e-9 relative. Returns the FFT
+/// kernel, for its counts of columns and end cuts.
+fn fft_pass_against_state_space(
+    op: &Operator,
+    w: MatRef<'_, f64>,
+    sr: MatRef<'_, f64>,
+) -> FftConvolution {
+    let (rows, cols) = (w.nrows(), w.ncols());
+    let mut fft = FftConvolution::new(op);
+    let mut e_fft = Mat::<f64>::zeros(rows, cols);
+    let t0 = std::time::Instant::now();
+    fft.closed_loop(op, w, sr, e_fft.as_mut(), Par::Seq);
+    let elapsed = t0.elapsed();
+    let mut ss = Kernel::StateSpace.instantiate(op);
+    let mut e_ss = Mat::<f64>::zeros(rows, cols);
+    ss.closed_loop(op, w, sr, e_ss.as_mut(), Par::Seq);
+    for c in 0..cols {
+        let scale = (0..rows).fold(0.0_f64, |a, i| a.max(e_ss[(i, c)].abs()));
+        let diff = (0..rows).fold(0.0_f64, |a, i| a.max((e_fft[(i, c)] - e_ss[(i, c)]).abs()));
         eprintln!("column {c}: fft vs state-space {:e}", diff / scale);
         assert!(diff / scale < 1e-9, "column {c}: {:e}", diff / scale);
     }
-    assert_eq!(fft.columns_run(), (0, 3), "every column by transforms");
-    eprintln!("end cuts {}", fft.end_cuts_run());
-    assert_eq!(fft.end_cuts_run(), 3, "every column with an end cut");
+    eprintln!(
+        "partition {:?}, columns (direct, transforms) {:?}, end cuts {}, pass in {elapsed:?}",
+        fft.partition(),
+        fft.columns_run(),
+        fft.end_cuts_run()
+    );
+    fft
 }
 
 /// The end cut on a plant with two inputs, where only the second input of a column crosses zero
@@ -951,26 +971,7 @@ fn fft_end_cut_follows_the_input_channel_that_crosses_zero() {
         }
     });
     let sr = Mat::from_fn(2 * n, 3, |i, j| (0.01 * (i + 5 * j) as f64).cos());
-    let mut fft = FftConvolution::new(&op);
-    let mut e_fft = Mat::<f64>::zeros(2 * n, 3);
-    let t0 = std::time::Instant::now();
-    fft.closed_loop(&op, w.as_ref(), sr.as_ref(), e_fft.as_mut(), Par::Seq);
-    let elapsed = t0.elapsed();
-    let mut ss = Kernel::StateSpace.instantiate(&op);
-    let mut e_ss = Mat::<f64>::zeros(2 * n, 3);
-    ss.closed_loop(&op, w.as_ref(), sr.as_ref(), e_ss.as_mut(), Par::Seq);
-    for c in 0..3 {
-        let scale = (0..2 * n).fold(0.0_f64, |a, i| a.max(e_ss[(i, c)].abs()));
-        let diff = (0..2 * n).fold(0.0_f64, |a, i| a.max((e_fft[(i, c)] - e_ss[(i, c)]).abs()));
-        eprintln!("column {c}: fft vs state-space {:e}", diff / scale);
-        assert!(diff / scale < 1e-9, "column {c}: {:e}", diff / scale);
-    }
-    eprintln!(
-        "partition {:?}, columns (direct, transforms) {:?}, end cuts {}, pass in {elapsed:?}",
-        fft.partition(),
-        fft.columns_run(),
-        fft.end_cuts_run()
-    );
+    let fft = fft_pass_against_state_space(&op, w.as_ref(), sr.as_ref());
     assert_eq!(fft.columns_run(), (0, 3), "every column by transforms");
     assert_eq!(fft.end_cuts_run(), 3, "every column with an end cut");
 }

@@ -558,33 +558,58 @@ mod tests {
         for (row_group_rows, batch_rows) in [(1000, 16), (30, 7), (10, 8)] {
             let c = ctx(row_group_rows, batch_rows);
             let root = tempfile::tempdir().unwrap();
-            let streamed_dir = root.path().join("streamed");
-            staging(&streamed_dir);
-            let mut next = 1;
-            let mut sink = PartSink::<JobRow>::new(&c, &streamed_dir, &mut next, u64::MAX);
-            for r in &rows {
-                sink.push(r.clone()).unwrap();
-            }
-            let streamed = sink.finish().unwrap();
-            let expected = std::fs::read(&streamed[0].tmp).unwrap();
+            let streamed = streamed_part(&c, &root.path().join("streamed"), &rows);
+            assert_eq!(streamed.entry.rows, 50);
             for threads in [1, 2, 3] {
                 let dir = root.path().join(format!("planned-{threads}"));
-                staging(&dir);
-                let mut next = 1;
-                let planned = plan_part(&c, &dir, &mut next, &rows).unwrap().unwrap();
-                let staged = write_planned(&c, &dir, vec![planned], threads).unwrap();
-                assert_eq!(staged[0].entry.rows, 50);
-                assert!(
-                    std::fs::read(&staged[0].tmp).unwrap() == expected,
-                    "row groups of {row_group_rows}, batches of {batch_rows}, {threads} threads: \
-                     the files differ"
-                );
+                assert_planned_is_streamed(&c, &dir, &rows, threads, &streamed);
             }
         }
     }
 
     fn staging(dir: &Path) {
         std::fs::create_dir_all(writer_staging_dir(dir, crate::layout::MAIN_WRITER)).unwrap();
+    }
+
+    /// `rows` pushed through a one-file streaming sink into `dir`: the one part it wrote.
+    fn streamed_part<T: TableRow + Clone>(c: &WriteCtx, dir: &Path, rows: &[T]) -> StagedPart {
+        staging(dir);
+        let mut next = 1;
+        let mut sink = PartSink::<T>::new(c, dir, &mut next, u64::MAX);
+        for r in rows {
+            sink.push(r.clone()).unwrap();
+        }
+        let mut staged = sink.finish().unwrap();
+        assert_eq!(staged.len(), 1);
+        staged.remove(0)
+    }
+
+    /// `rows` through the parallel commit path (planned, written on `threads` threads) into
+    /// `dir` give one part with the counts and exactly the bytes of `streamed`.
+    fn assert_planned_is_streamed<T: TableRow + Sync>(
+        c: &WriteCtx,
+        dir: &Path,
+        rows: &[T],
+        threads: usize,
+        streamed: &StagedPart,
+    ) {
+        staging(dir);
+        let mut next = 1;
+        let planned = plan_part(c, dir, &mut next, rows).unwrap().unwrap();
+        let staged = write_planned(c, dir, vec![planned], threads).unwrap();
+        assert_eq!(next, 2);
+        assert_eq!(staged.len(), 1);
+        assert_eq!(staged[0].entry.rows, streamed.entry.rows);
+        assert_eq!(staged[0].entry.jobs, streamed.entry.jobs);
+        assert_eq!(staged[0].entry.bytes, streamed.entry.bytes);
+        let (got, expected) = (std::fs::read(&staged[0].tmp), std::fs::read(&streamed.tmp));
+        assert!(
+            got.unwrap() == expected.unwrap(),
+            "{} rows, row groups of {}, batches of {}, {threads} threads: the files differ",
+            rows.len(),
+            c.format.row_group_rows,
+            c.batch_rows
+        );
     }
 
     /// The parallel commit path writes exactly the bytes of the streaming sink, whatever the
@@ -595,18 +620,9 @@ mod tests {
         for (row_group_rows, batch_rows) in [(37, 10), (5, 64), (1000, 7), (50, 50)] {
             let c = ctx(row_group_rows, batch_rows);
             let root = tempfile::tempdir().unwrap();
-            let streamed_dir = root.path().join("streamed");
-            staging(&streamed_dir);
-            let mut next = 1;
-            let mut sink = PartSink::<CurveRows>::new(&c, &streamed_dir, &mut next, u64::MAX);
-            for r in &rows {
-                sink.push(r.clone()).unwrap();
-            }
-            let streamed = sink.finish().unwrap();
-            assert_eq!(streamed.len(), 1);
-            let expected = std::fs::read(&streamed[0].tmp).unwrap();
+            let streamed = streamed_part(&c, &root.path().join("streamed"), &rows);
             let meta = parquet::file::reader::SerializedFileReader::new(
-                std::fs::File::open(&streamed[0].tmp).unwrap(),
+                std::fs::File::open(&streamed.tmp).unwrap(),
             )
             .unwrap();
             let groups = parquet::file::reader::FileReader::metadata(&meta).num_row_groups();
@@ -614,21 +630,7 @@ mod tests {
             assert_eq!(groups as u64, total.div_ceil(row_group_rows as u64));
             for threads in [1, 2, 3] {
                 let dir = root.path().join(format!("planned-{threads}"));
-                staging(&dir);
-                let mut next = 1;
-                let planned = plan_part(&c, &dir, &mut next, &rows).unwrap().unwrap();
-                let staged = write_planned(&c, &dir, vec![planned], threads).unwrap();
-                assert_eq!(next, 2);
-                assert_eq!(staged.len(), 1);
-                assert_eq!(staged[0].entry.rows, streamed[0].entry.rows);
-                assert_eq!(staged[0].entry.jobs, streamed[0].entry.jobs);
-                assert_eq!(staged[0].entry.bytes, streamed[0].entry.bytes);
-                let got = std::fs::read(&staged[0].tmp).unwrap();
-                assert!(
-                    got == expected,
-                    "row groups of {row_group_rows}, batches of {batch_rows}, {threads} threads: \
-                     the files differ"
-                );
+                assert_planned_is_streamed(&c, &dir, &rows, threads, &streamed);
             }
         }
     }
