@@ -6,7 +6,10 @@ use std::path::{Path, PathBuf};
 
 use arrow_array::RecordBatch;
 use arrow_schema::{DataType, SchemaRef};
-use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader,
+    ParquetRecordBatchReaderBuilder,
+};
 use parquet::arrow::arrow_writer::{
     compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory,
 };
@@ -161,11 +164,6 @@ impl PartWriter {
         self.writer.write(batch).map_err(pq_err(&self.path))
     }
 
-    /// Rows written so far.
-    pub(crate) fn rows(&self) -> u64 {
-        self.rows
-    }
-
     /// The same file, written row group by row group from column chunks encoded elsewhere
     /// ([`encode_row_group`], e.g. on other threads): nothing has been written to it yet.
     pub(crate) fn into_row_groups(self) -> Result<RowGroupPart> {
@@ -286,14 +284,36 @@ pub(crate) fn open_part(
     table: Table,
     batch_rows: usize,
 ) -> Result<ParquetRecordBatchReader> {
+    open_part_as(path, expected, None, table, batch_rows)
+}
+
+/// [`open_part`], but batches come in `read_as` (the same columns, some of them read as other
+/// Arrow types: e.g. a string column as a dictionary, straight from the file's dictionary pages).
+pub(crate) fn open_part_as(
+    path: &Path,
+    expected: &SchemaRef,
+    read_as: Option<&SchemaRef>,
+    table: Table,
+    batch_rows: usize,
+) -> Result<ParquetRecordBatchReader> {
     let bad = |reason: String| StoreError::BadPart {
         path: path.to_path_buf(),
         table: table.name(),
         reason,
     };
     let file = File::open(path).map_err(io_err("open", path))?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
-    check_schema(builder.schema(), expected).map_err(bad)?;
+    let metadata =
+        ArrowReaderMetadata::load(&file, ArrowReaderOptions::new()).map_err(pq_err(path))?;
+    check_schema(metadata.schema(), expected).map_err(bad)?;
+    let metadata = match read_as {
+        Some(schema) => ArrowReaderMetadata::try_new(
+            metadata.metadata().clone(),
+            ArrowReaderOptions::new().with_schema(schema.clone()),
+        )
+        .map_err(pq_err(path))?,
+        None => metadata,
+    };
+    let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(file, metadata);
     builder
         .with_batch_size(batch_rows.max(1))
         .build()

@@ -1,15 +1,19 @@
 //! Writing sorted records into part files. A commit lays each table's records out as one file
 //! ([`plan_part`]) and [`write_planned`] encodes the row groups of all of them on every core; a
-//! merge streams records through a [`PartSink`], which encodes them in batches and starts a new
-//! file at a job boundary once a file is big enough. Both write under temporary names; the
+//! merge streams rows through a [`PartSink`], which cuts them into batches at record boundaries,
+//! starts a new file at a job boundary once a file is big enough, and writes each file on a
+//! thread of its own. Both write under temporary names; the
 //! resulting [`StagedPart`]s are complete and fsynced but not yet committed: the caller commits
 //! them by writing the manifest and then publishes them (renames to their final names).
 
 use std::collections::VecDeque;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, SyncSender};
 use std::sync::{Condvar, Mutex};
+use std::thread::JoinHandle;
 
+use arrow_array::RecordBatch;
 use parquet::arrow::arrow_writer::ArrowColumnChunk;
 
 use crate::error::{Result, StoreError};
@@ -88,57 +92,183 @@ pub(crate) fn discard(staged: &[StagedPart]) {
     }
 }
 
+/// A part file of a [`PartSink`], written on a thread of its own: the sink hands it each batch
+/// through a short queue, so the file's encoding runs beside the gathering of the next batches
+/// (a merge's reading and interleaving, about a third of its time).
 struct OpenPart {
-    writer: PartWriter,
     name: String,
+    tmp: PathBuf,
     jobs: u64,
+    /// Rows handed to the writer.
+    rows: u64,
+    batches: Option<SyncSender<RecordBatch>>,
+    writer: Option<JoinHandle<Result<(u64, u64)>>>,
+}
+
+impl OpenPart {
+    /// Start writing `writer` (the file `tmp`, named `name`) on its own thread.
+    fn start(writer: PartWriter, name: String, tmp: PathBuf) -> Result<Self> {
+        let (batches, queue) = sync_channel::<RecordBatch>(2);
+        let thread = std::thread::Builder::new()
+            .name("ilc-store-part".into())
+            .spawn(move || {
+                let mut writer = writer;
+                for batch in queue {
+                    writer.write(&batch)?;
+                }
+                writer.finish()
+            })
+            .map_err(|source| {
+                // The writer went down with the closure: only its file is left.
+                let _ = remove_file(&tmp);
+                StoreError::Io {
+                    op: "start a writer thread for",
+                    path: tmp.clone(),
+                    source,
+                }
+            })?;
+        Ok(Self {
+            name,
+            tmp,
+            jobs: 0,
+            rows: 0,
+            batches: Some(batches),
+            writer: Some(thread),
+        })
+    }
+
+    /// Queue `batch` for the file; an error of the writer thread is returned here or by `finish`.
+    fn write(&mut self, batch: RecordBatch) -> Result<()> {
+        self.rows += batch.num_rows() as u64;
+        let sent = self.batches.as_ref().map(|b| b.send(batch));
+        match sent {
+            Some(Ok(())) => Ok(()),
+            // The thread stopped: it failed on an earlier batch.
+            _ => self.finish().map(|_| ()),
+        }
+    }
+
+    /// Wait for the writer: the file's (rows, bytes) once it is complete and fsynced.
+    fn finish(&mut self) -> Result<(u64, u64)> {
+        self.batches = None;
+        match self.writer.take().map(JoinHandle::join) {
+            Some(Ok(done)) => done,
+            Some(Err(_)) => Err(StoreError::Internal {
+                what: format!("writing part file {} panicked", self.name),
+            }),
+            None => Err(StoreError::Internal {
+                what: format!("part file {} was already finished", self.name),
+            }),
+        }
+    }
+}
+
+/// What a [`PartSink`] holds between batches: records, or (for a merge) rows picked out of the
+/// batches being merged. Either way the sink decides where batches and files end.
+pub(crate) trait SinkBuffer {
+    /// Encode the buffered records as one batch of the table's batch schema, and clear them.
+    fn take_batch(&mut self, ctx: &WriteCtx) -> Result<RecordBatch>;
+}
+
+/// The buffer of a [`PartSink`] fed with decoded records: the reference the commit's and the
+/// merge's files are tested against.
+#[cfg(test)]
+pub(crate) struct Records<T>(Vec<T>);
+
+#[cfg(test)]
+impl<T: TableRow> SinkBuffer for Records<T> {
+    fn take_batch(&mut self, ctx: &WriteCtx) -> Result<RecordBatch> {
+        let batch = T::encode(&ctx.schemas, &self.0)?;
+        self.0.clear();
+        Ok(batch)
+    }
 }
 
 /// Writes records of one table, already in (job key, trial) order, into one or more part files.
-pub(crate) struct PartSink<'a, T: TableRow> {
+/// A record is what one call between [`PartSink::begin_record`] and [`PartSink::end_record`]
+/// adds to the buffer: a job's row, a job's curve rows, a trial's signal rows.
+pub(crate) struct PartSink<'a, B: SinkBuffer> {
     ctx: &'a WriteCtx,
     dir: &'a Path,
     next_part: &'a mut u64,
+    table: Table,
     split_rows: u64,
-    buf: Vec<T>,
+    /// The records since the last batch.
+    pub(crate) buf: B,
+    buf_records: usize,
     buf_rows: usize,
     last_key: Option<JobKey>,
     current: Option<OpenPart>,
+    /// Files whose last batch is queued, still being written (a file's encoding overlaps the
+    /// gathering of the next file's batches); waited for, in order, by `finish`.
+    closing: Vec<OpenPart>,
     staged: Vec<StagedPart>,
 }
 
-impl<'a, T: TableRow> PartSink<'a, T> {
-    /// A sink numbering its files from `*next_part`, starting a new file at the first job boundary after
-    /// `split_rows` rows (`u64::MAX`: one file).
+#[cfg(test)]
+impl<'a, T: TableRow> PartSink<'a, Records<T>> {
+    /// A sink of `T`'s records, numbering its files from `*next_part`, starting a new file at the first
+    /// job boundary after `split_rows` rows (`u64::MAX`: one file).
     pub(crate) fn new(
         ctx: &'a WriteCtx,
         dir: &'a Path,
         next_part: &'a mut u64,
         split_rows: u64,
     ) -> Self {
-        Self {
+        PartSink::with_buffer(
             ctx,
             dir,
             next_part,
-            split_rows: split_rows.max(1),
-            buf: Vec::new(),
-            buf_rows: 0,
-            last_key: None,
-            current: None,
-            staged: Vec::new(),
-        }
+            T::TABLE,
+            split_rows,
+            Records(Vec::new()),
+        )
     }
 
     /// Append a record.
     pub(crate) fn push(&mut self, row: T) -> Result<()> {
-        let key = row.sort_key().0;
+        self.begin_record(row.sort_key().0)?;
+        let rows = row.row_count();
+        self.buf.0.push(row);
+        self.end_record(rows)
+    }
+}
+
+impl<'a, B: SinkBuffer> PartSink<'a, B> {
+    /// A sink of `table` buffering in `buf` (see [`PartSink::new`]).
+    pub(crate) fn with_buffer(
+        ctx: &'a WriteCtx,
+        dir: &'a Path,
+        next_part: &'a mut u64,
+        table: Table,
+        split_rows: u64,
+        buf: B,
+    ) -> Self {
+        Self {
+            ctx,
+            dir,
+            next_part,
+            table,
+            split_rows: split_rows.max(1),
+            buf,
+            buf_records: 0,
+            buf_rows: 0,
+            last_key: None,
+            current: None,
+            closing: Vec::new(),
+            staged: Vec::new(),
+        }
+    }
+
+    /// Start a record of job `key` (the caller then adds it to [`PartSink::buf`]): closes the file
+    /// first if it is big enough and this is a new job.
+    pub(crate) fn begin_record(&mut self, key: JobKey) -> Result<()> {
         let new_job = self.last_key != Some(key);
         if new_job {
-            let written =
-                self.current.as_ref().map_or(0, |c| c.writer.rows()) + self.buf_rows as u64;
+            let written = self.current.as_ref().map_or(0, |c| c.rows) + self.buf_rows as u64;
             if written >= self.split_rows {
                 self.flush()?;
-                self.close_current()?;
+                self.close_current();
             }
         }
         if self.current.is_none() {
@@ -150,8 +280,14 @@ impl<'a, T: TableRow> PartSink<'a, T> {
             }
         }
         self.last_key = Some(key);
-        self.buf_rows += row.row_count();
-        self.buf.push(row);
+        Ok(())
+    }
+
+    /// End the record begun last, of `rows` rows: encodes a batch once `batch_rows` rows are
+    /// buffered.
+    pub(crate) fn end_record(&mut self, rows: usize) -> Result<()> {
+        self.buf_records += 1;
+        self.buf_rows += rows;
         if self.buf_rows >= self.ctx.batch_rows {
             self.flush()?;
         }
@@ -161,8 +297,26 @@ impl<'a, T: TableRow> PartSink<'a, T> {
     /// Finish the last file; returns every file written (empty if no record was pushed).
     pub(crate) fn finish(mut self) -> Result<Vec<StagedPart>> {
         self.flush()?;
-        self.close_current()?;
-        Ok(std::mem::take(&mut self.staged))
+        self.close_current();
+        // Every writer is waited for; on an error the files already staged are discarded when
+        // the sink drops.
+        let mut result = Ok(());
+        for mut c in std::mem::take(&mut self.closing) {
+            match c.finish() {
+                Ok((rows, bytes)) => {
+                    let counts = (rows, bytes, c.jobs);
+                    let part = StagedPart::new(self.ctx, self.dir, self.table, c.name, counts);
+                    self.staged.push(part);
+                }
+                Err(e) => {
+                    let _ = remove_file(&c.tmp);
+                    if result.is_ok() {
+                        result = Err(e);
+                    }
+                }
+            }
+        }
+        result.map(|()| std::mem::take(&mut self.staged))
     }
 
     fn open_next(&mut self) -> Result<()> {
@@ -170,54 +324,54 @@ impl<'a, T: TableRow> PartSink<'a, T> {
         *self.next_part += 1;
         let tmp = writer_staging_dir(self.dir, &self.ctx.writer).join(&name);
         let writer = PartWriter::create(
-            tmp,
-            self.ctx.schemas.get(T::TABLE),
+            tmp.clone(),
+            self.ctx.schemas.get(self.table),
             &self.ctx.format,
             &self.ctx.meta,
-            T::TABLE,
+            self.table,
         )?;
-        self.current = Some(OpenPart {
-            writer,
-            name,
-            jobs: 0,
-        });
+        self.current = Some(OpenPart::start(writer, name, tmp)?);
         Ok(())
     }
 
     fn flush(&mut self) -> Result<()> {
-        if self.buf.is_empty() {
+        if self.buf_records == 0 {
             return Ok(());
         }
-        let batch = T::encode(&self.ctx.schemas, &self.buf)?;
-        self.buf.clear();
+        let batch = self.buf.take_batch(self.ctx)?;
+        self.buf_records = 0;
         self.buf_rows = 0;
         if self.current.is_none() {
             self.open_next()?;
         }
         match self.current.as_mut() {
-            Some(c) => c.writer.write(&batch),
+            Some(c) => c.write(batch),
             None => Ok(()),
         }
     }
 
-    fn close_current(&mut self) -> Result<()> {
-        if let Some(c) = self.current.take() {
-            let (rows, bytes) = c.writer.finish()?;
-            let part = StagedPart::new(self.ctx, self.dir, T::TABLE, c.name, (rows, bytes, c.jobs));
-            self.staged.push(part);
+    /// Queue the end of the current file (its writer finishes it; `finish` waits).
+    fn close_current(&mut self) {
+        if let Some(mut c) = self.current.take() {
+            c.batches = None;
+            self.closing.push(c);
         }
-        Ok(())
     }
 }
 
-impl<T: TableRow> Drop for PartSink<'_, T> {
+impl<B: SinkBuffer> Drop for PartSink<'_, B> {
     /// A sink dropped before `finish` (an error on the way) leaves no files behind.
     fn drop(&mut self) {
         discard(&self.staged);
-        if let Some(c) = self.current.take() {
-            let tmp = writer_staging_dir(self.dir, &self.ctx.writer).join(&c.name);
-            drop(c);
-            let _ = remove_file(&tmp);
+        for mut c in self
+            .current
+            .take()
+            .into_iter()
+            .chain(self.closing.drain(..))
+        {
+            // Wait for the writer thread, so the file is closed before it is removed.
+            let _ = c.finish();
+            let _ = remove_file(&c.tmp);
         }
     }
 }
@@ -468,12 +622,12 @@ impl EncodedGroups {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::record::{CurveRows, JobRow};
     use crate::schema::{NormSet, SignalLayout};
 
-    fn ctx(row_group_rows: usize, batch_rows: usize) -> WriteCtx {
+    pub(crate) fn ctx(row_group_rows: usize, batch_rows: usize) -> WriteCtx {
         let norms = NormSet::new(["l2", "linf"]).unwrap();
         WriteCtx {
             schemas: TableSchemas::new(
@@ -498,7 +652,7 @@ mod tests {
     }
 
     /// Sorted curves of `jobs` jobs with 0..=12 trials each.
-    fn curves(jobs: u64) -> Vec<CurveRows> {
+    pub(crate) fn curves(jobs: u64) -> Vec<CurveRows> {
         (0..jobs)
             .map(|j| {
                 let trials = ((j * 7) % 13) as u32;
@@ -518,7 +672,7 @@ mod tests {
     }
 
     /// Sorted job rows of `jobs` jobs, every column varying, some null.
-    fn job_rows(jobs: u64) -> Vec<JobRow> {
+    pub(crate) fn job_rows(jobs: u64) -> Vec<JobRow> {
         (0..jobs)
             .map(|j| {
                 let x = j as f64;
@@ -567,7 +721,7 @@ mod tests {
         }
     }
 
-    fn staging(dir: &Path) {
+    pub(crate) fn staging(dir: &Path) {
         std::fs::create_dir_all(writer_staging_dir(dir, crate::layout::MAIN_WRITER)).unwrap();
     }
 
@@ -575,7 +729,7 @@ mod tests {
     fn streamed_part<T: TableRow + Clone>(c: &WriteCtx, dir: &Path, rows: &[T]) -> StagedPart {
         staging(dir);
         let mut next = 1;
-        let mut sink = PartSink::<T>::new(c, dir, &mut next, u64::MAX);
+        let mut sink = PartSink::<Records<T>>::new(c, dir, &mut next, u64::MAX);
         for r in rows {
             sink.push(r.clone()).unwrap();
         }
@@ -736,6 +890,50 @@ mod tests {
     }
 
     /// A part planned but never written (a later table failed to plan, say) leaves no file.
+    /// A buffer whose batches the file refuses (a schema of one Int32 column).
+    struct WrongBatches;
+
+    impl SinkBuffer for WrongBatches {
+        fn take_batch(&mut self, _: &WriteCtx) -> Result<RecordBatch> {
+            let column: arrow_array::ArrayRef =
+                std::sync::Arc::new(arrow_array::Int32Array::from(vec![1, 2]));
+            Ok(RecordBatch::try_from_iter([("x", column)]).unwrap())
+        }
+    }
+
+    /// A batch the part file's writer thread fails on comes back as the sink's error (naming
+    /// the file), and no file of the sink is left, whether the failure shows while batches are
+    /// still queued or only when the sink finishes.
+    #[test]
+    fn a_batch_the_writer_refuses_is_an_error_and_leaves_no_file() {
+        let c = ctx(1000, 2);
+        for records in [1, 2, 40] {
+            let root = tempfile::tempdir().unwrap();
+            let dir = root.path();
+            staging(dir);
+            let mut next = 1;
+            let mut sink = PartSink::with_buffer(&c, dir, &mut next, Table::Jobs, 3, WrongBatches);
+            let pushed = (0..records).try_for_each(|key| {
+                sink.begin_record(key)?;
+                sink.end_record(1)
+            });
+            let err = match pushed {
+                Err(e) => {
+                    drop(sink);
+                    e
+                }
+                Ok(()) => sink.finish().unwrap_err(),
+            };
+            let text = err.to_string();
+            assert!(text.contains("part-"), "{records} records: {text}");
+            let left: Vec<_> =
+                std::fs::read_dir(writer_staging_dir(dir, crate::layout::MAIN_WRITER))
+                    .unwrap()
+                    .collect();
+            assert!(left.is_empty(), "{records} records: {left:?}");
+        }
+    }
+
     #[test]
     fn a_dropped_plan_removes_its_file() {
         let c = ctx(10, 10);
