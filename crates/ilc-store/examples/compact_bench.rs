@@ -1,6 +1,7 @@
 //! Times [`ilc_store::compact`] (the merge `ilc-sweep collect --compact` and every writer's
 //! `finish` run) on copies of a results folder: the best of `ILC_COMPACT_REPEAT` runs (default
-//! 5), each on a fresh copy, so the source folder is never changed.
+//! 5), each on a fresh copy, so the source folder is never changed. `ILC_COMPACT_KEEP=DIR` keeps
+//! the last compacted copy as DIR (to compare two builds' files).
 //!
 //! `cargo run --release -p ilc-store --example compact_bench -- SRC`
 //!
@@ -45,7 +46,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         report = Some(compact(&tmp, "bench", &WriterOptions::default())?);
         times.push(t0.elapsed().as_secs_f64());
     }
-    let _ = std::fs::remove_dir_all(&tmp);
+    match std::env::var_os("ILC_COMPACT_KEEP") {
+        Some(keep) => std::fs::rename(&tmp, keep)?,
+        None => std::fs::remove_dir_all(&tmp)?,
+    }
     times.sort_by(f64::total_cmp);
     println!(
         "compact_bench {src}: best {:.1} ms, median {:.1} ms ({} runs); {:?}",
