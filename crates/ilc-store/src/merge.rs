@@ -297,49 +297,115 @@ impl SinkBuffer for Picks {
     }
 }
 
-/// Merge `victims` (committed parts of `table`, by file name) into files of about `split_rows` rows,
-/// commit the replacement and publish it. `manifest` is updated in place only once the commit is durable.
-pub(crate) fn merge_table(
+/// Merge, for each `(table, victims)` of `work` (committed parts of that table, by file name), the
+/// victims into files of about `split_rows` rows, commit all the replacements in one manifest and
+/// publish them. The tables are merged at once, each on its own threads. `manifest` is updated in
+/// place only once the commit is durable. Returns how many tables were merged.
+pub(crate) fn merge_tables(
     dir: &Path,
     ctx: &WriteCtx,
     manifest: &mut Manifest,
-    table: Table,
-    victims: &[PartEntry],
+    work: &[(Table, Vec<PartEntry>)],
     split_rows: u64,
-) -> Result<()> {
-    if victims.len() < 2 && victims.iter().all(|v| v.rows <= split_rows) {
-        return Ok(());
+) -> Result<usize> {
+    let split_rows = split_rows.max(1);
+    let work: Vec<&(Table, Vec<PartEntry>)> = work
+        .iter()
+        .filter(|(_, v)| v.len() >= 2 || v.iter().any(|p| p.rows > split_rows))
+        .collect();
+    if work.is_empty() {
+        return Ok(0);
     }
-    let tdir = table_dir(dir, table);
+    // Each table numbers its files from its own range: a merge of r rows writes at most
+    // r / split_rows + 1 files (every file but the last holds split_rows rows or more).
     let mut next_part = manifest.next_part;
-    let staged = merge_files(ctx, dir, &mut next_part, table, &tdir, victims, split_rows)?;
-    let rows_in: u64 = victims.iter().map(|v| v.rows).sum();
-    let rows_out: u64 = staged.iter().map(|s| s.entry.rows).sum();
-    if rows_in != rows_out {
-        discard(&staged);
-        return Err(StoreError::BadPart {
-            path: tdir,
-            table: table.name(),
-            reason: format!(
-                "merging {} parts read {rows_out} rows, the manifest lists {rows_in}",
-                victims.len()
-            ),
-        });
+    let mut firsts = Vec::with_capacity(work.len());
+    for (_, victims) in &work {
+        let rows: u64 = victims.iter().map(|v| v.rows).sum();
+        firsts.push(next_part);
+        next_part += rows / split_rows + 1;
+    }
+    let merged: Vec<Result<Vec<StagedPart>>> = std::thread::scope(|s| {
+        let handles: Vec<_> = work
+            .iter()
+            .zip(&firsts)
+            .map(|((table, victims), &first)| {
+                s.spawn(move || {
+                    let tdir = table_dir(dir, *table);
+                    let mut next = first;
+                    let staged =
+                        merge_files(ctx, dir, &mut next, *table, &tdir, victims, split_rows)?;
+                    check_rows(*table, &tdir, victims, &staged).map(|()| staged)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(StoreError::Internal {
+                        what: "merging part files panicked".to_string(),
+                    })
+                })
+            })
+            .collect()
+    });
+    let mut staged = Vec::with_capacity(work.len());
+    let mut first_error = None;
+    for m in merged {
+        match m {
+            Ok(parts) => staged.push(parts),
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    if let Some(e) = first_error {
+        staged.iter().for_each(|s| discard(s));
+        return Err(e);
     }
     let mut next = manifest.clone();
     next.generation += 1;
     next.next_part = next_part;
-    let parts = next.parts_mut(table);
-    parts.retain(|p| !victims.iter().any(|v| v.file == p.file));
-    parts.extend(staged.iter().map(|s| s.entry.clone()));
+    for ((table, victims), parts) in work.iter().zip(&staged) {
+        let listed = next.parts_mut(*table);
+        listed.retain(|p| !victims.iter().any(|v| v.file == p.file));
+        listed.extend(parts.iter().map(|s| s.entry.clone()));
+    }
     if let Err(e) =
         sync_staging(dir, &ctx.writer).and_then(|()| write_manifest(dir, &ctx.writer, &next))
     {
-        discard(&staged);
+        staged.iter().for_each(|s| discard(s));
         return Err(e);
     }
     *manifest = next;
-    finish_replacement(dir, table, victims, &staged)
+    for ((table, victims), parts) in work.iter().zip(&staged) {
+        finish_replacement(dir, *table, victims, parts)?;
+    }
+    Ok(work.len())
+}
+
+/// A merge must write exactly the rows the manifest lists for its sources.
+fn check_rows(
+    table: Table,
+    tdir: &Path,
+    victims: &[PartEntry],
+    staged: &[StagedPart],
+) -> Result<()> {
+    let rows_in: u64 = victims.iter().map(|v| v.rows).sum();
+    let rows_out: u64 = staged.iter().map(|s| s.entry.rows).sum();
+    if rows_in == rows_out {
+        return Ok(());
+    }
+    discard(staged);
+    Err(StoreError::BadPart {
+        path: tdir.to_path_buf(),
+        table: table.name(),
+        reason: format!(
+            "merging {} parts read {rows_out} rows, the manifest lists {rows_in}",
+            victims.len()
+        ),
+    })
 }
 
 /// The k-way merge of `victims` (in `tdir`) into staged files of about `split_rows` rows.

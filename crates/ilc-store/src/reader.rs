@@ -15,7 +15,7 @@ use crate::lock::FolderLock;
 use crate::manifest::{
     read_live_manifests, remove_writer_manifest, union_manifest, write_manifest, Absorbed, Manifest,
 };
-use crate::merge::merge_table;
+use crate::merge::merge_tables;
 use crate::part::{read_job_keys, read_row_count, FileMeta};
 use crate::record::{CurveRows, JobRow, SignalRows};
 use crate::rows::{PartRows, TableRow};
@@ -481,17 +481,15 @@ pub fn compact(
         batch_rows: options.batch_rows.max(1),
         writer: MAIN_WRITER.to_string(),
     };
-    for (i, table) in Table::ALL.into_iter().enumerate() {
-        let victims = manifest.parts(table).to_vec();
+    let work: Vec<_> = Table::ALL
+        .into_iter()
+        .map(|table| (table, manifest.parts(table).to_vec()))
+        .collect();
+    for (i, (_, victims)) in work.iter().enumerate() {
         report.files_before[i] = victims.len();
-        merge_table(
-            dir,
-            &ctx,
-            &mut manifest,
-            table,
-            &victims,
-            options.target_part_rows,
-        )?;
+    }
+    merge_tables(dir, &ctx, &mut manifest, &work, options.target_part_rows)?;
+    for (i, table) in Table::ALL.into_iter().enumerate() {
         report.files_after[i] = manifest.parts(table).len();
     }
     report.bytes_after = bytes(&manifest);

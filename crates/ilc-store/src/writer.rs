@@ -18,7 +18,7 @@ use crate::manifest::{
     manifest_writers, read_live_manifests, read_writer_manifest, remove_writer_manifest,
     union_manifest, write_manifest, Manifest,
 };
-use crate::merge::{merge_table, tiered_victims};
+use crate::merge::{merge_tables, tiered_victims};
 use crate::part::{FileMeta, PartFormat};
 use crate::record::{CurveRows, JobRecord, JobRow, SignalRows};
 use crate::rows::TableRow;
@@ -558,25 +558,26 @@ impl ResultsWriter {
         self.pending_rows = [0; 3];
         report.committed_jobs = self.committed.len() as u64;
         publish(&staged)?;
-        for table in Table::ALL {
-            let victims = tiered_victims(
-                &self.manifest,
-                table,
-                self.options.merge_fan_in,
-                self.options.target_part_rows,
-            );
-            if !victims.is_empty() {
-                merge_table(
-                    &self.dir,
-                    &self.ctx,
-                    &mut self.manifest,
+        let work: Vec<_> = Table::ALL
+            .into_iter()
+            .map(|table| {
+                let victims = tiered_victims(
+                    &self.manifest,
                     table,
-                    &victims,
+                    self.options.merge_fan_in,
                     self.options.target_part_rows,
-                )?;
-                report.parts_written += 1;
-            }
-        }
+                );
+                (table, victims)
+            })
+            .filter(|(_, victims)| !victims.is_empty())
+            .collect();
+        report.parts_written += merge_tables(
+            &self.dir,
+            &self.ctx,
+            &mut self.manifest,
+            &work,
+            self.options.target_part_rows,
+        )?;
         Ok(report)
     }
 
@@ -584,25 +585,27 @@ impl ResultsWriter {
     /// [`WriterOptions::target_part_rows`] rows, and release the lock. Returns the final manifest.
     pub fn finish(mut self) -> Result<Manifest> {
         self.commit()?;
-        for table in Table::ALL {
-            let small: Vec<_> = self
-                .manifest
-                .parts(table)
-                .iter()
-                .filter(|p| p.rows < self.options.target_part_rows)
-                .cloned()
-                .collect();
-            if small.len() >= 2 {
-                merge_table(
-                    &self.dir,
-                    &self.ctx,
-                    &mut self.manifest,
-                    table,
-                    &small,
-                    self.options.target_part_rows,
-                )?;
-            }
-        }
+        let work: Vec<_> = Table::ALL
+            .into_iter()
+            .map(|table| {
+                let small: Vec<_> = self
+                    .manifest
+                    .parts(table)
+                    .iter()
+                    .filter(|p| p.rows < self.options.target_part_rows)
+                    .cloned()
+                    .collect();
+                (table, small)
+            })
+            .filter(|(_, small)| small.len() >= 2)
+            .collect();
+        merge_tables(
+            &self.dir,
+            &self.ctx,
+            &mut self.manifest,
+            &work,
+            self.options.target_part_rows,
+        )?;
         if self.ctx.writer != MAIN_WRITER {
             // Only removed when empty; the next open recreates it.
             let _ = std::fs::remove_dir(writer_staging_dir(&self.dir, &self.ctx.writer));

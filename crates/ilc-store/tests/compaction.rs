@@ -256,3 +256,59 @@ fn a_crash_between_a_merge_commit_and_its_clean_up_is_finished_on_open() {
     assert_eq!(read_sorted(&dir), expected(30));
     assert_eq!(job_key_hex(29).len(), 32);
 }
+
+/// `compact` merges the tables together and commits them in one manifest: when one table's merge
+/// fails (a curves part that is not one), nothing is committed, no merged file is left, every part
+/// stays where it was, and once the part is repaired the merge goes through with every row.
+#[test]
+fn a_merge_failing_for_one_table_commits_none_of_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let opts = WriterOptions {
+        merge_fan_in: 1000,
+        ..small_options()
+    };
+    let (mut w, _) = ResultsWriter::open(&dir, spec("c", SISO), OpenMode::Resume, opts).unwrap();
+    for k in 0..30u128 {
+        w.push(record(k, SISO)).unwrap();
+        if k % 5 == 4 {
+            w.commit().unwrap();
+        }
+    }
+    drop(w);
+    let listing = || -> Vec<Vec<std::path::PathBuf>> {
+        let r = ResultsReader::open(&dir).unwrap();
+        Table::ALL.iter().map(|t| r.part_paths(*t)).collect()
+    };
+    let before = listing();
+    assert!(before.iter().all(|parts| parts.len() == 6), "{before:?}");
+    let broken = before[1][3].clone();
+    let saved = tmp.path().join("saved.parquet");
+    std::fs::copy(&broken, &saved).unwrap();
+    // Garbage over its first page header, keeping the size and the footer: the folder's checks
+    // pass, and only reading the rows fails, inside the curves table's merge.
+    let mut bytes = std::fs::read(&broken).unwrap();
+    bytes[4..68].fill(0xff);
+    std::fs::write(&broken, &bytes).unwrap();
+    let options = WriterOptions {
+        target_part_rows: 1_000_000,
+        ..small_options()
+    };
+    let err = compact(&dir, "t", &options).unwrap_err();
+    assert!(
+        matches!(err, StoreError::Arrow { .. } | StoreError::Parquet { .. }),
+        "{err}"
+    );
+    assert!(
+        err.to_string().contains(&*broken.to_string_lossy()),
+        "{err}"
+    );
+    assert_eq!(listing(), before);
+    assert!(before.iter().flatten().all(|p| p.exists()));
+    let staged: Vec<_> = std::fs::read_dir(staging_dir(&dir)).unwrap().collect();
+    assert!(staged.is_empty(), "{staged:?}");
+    std::fs::copy(&saved, &broken).unwrap();
+    compact(&dir, "t", &options).unwrap();
+    assert!(listing().iter().all(|parts| parts.len() == 1));
+    assert_eq!(read_sorted(&dir), expected(30));
+}
