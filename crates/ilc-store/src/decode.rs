@@ -1,5 +1,5 @@
-//! Arrow record batches → rows: the inverse of `encode`, used by the reader, by compaction (which merges
-//! decoded rows by key) and by the round-trip tests. Curves and signals are reassembled per job (and trial)
+//! Arrow record batches → rows: the inverse of `encode`, used by the reader and by the round-trip tests
+//! (merges move the batches' columns without decoding them: `merge.rs`). Curves and signals are reassembled per job (and trial)
 //! across batch boundaries.
 
 use std::collections::VecDeque;

@@ -300,7 +300,7 @@ impl SinkBuffer for Picks {
 /// Merge, for each `(table, victims)` of `work` (committed parts of that table, by file name), the
 /// victims into files of about `split_rows` rows, commit all the replacements in one manifest and
 /// publish them. The tables are merged at once, each on its own threads. `manifest` is updated in
-/// place only once the commit is durable. Returns how many tables were merged.
+/// place only once the commit is durable. Returns how many files the merges wrote.
 pub(crate) fn merge_tables(
     dir: &Path,
     ctx: &WriteCtx,
@@ -382,7 +382,7 @@ pub(crate) fn merge_tables(
     for ((table, victims), parts) in work.iter().zip(&staged) {
         finish_replacement(dir, *table, victims, parts)?;
     }
-    Ok(work.len())
+    Ok(staged.iter().map(Vec::len).sum())
 }
 
 /// A merge must write exactly the rows the manifest lists for its sources.

@@ -1,5 +1,5 @@
-//! The one trait tying each record type to its table: sort key, row count, encoder and decoder. The writer,
-//! the reader and compaction are written once, generically over it.
+//! The one trait tying each record type to its table: sort key, row count, encoder and decoder. The writer
+//! and the reader are written once, generically over it (merges move columns instead: `merge.rs`).
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
