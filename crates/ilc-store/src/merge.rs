@@ -10,12 +10,16 @@
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use arrow_array::builder::{ArrayBuilder, StringBuilder};
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Int32Type, Int64Type};
-use arrow_array::{Array, ArrayRef, DictionaryArray, Int32Array, RecordBatch, StringArray};
+use arrow_array::{
+    Array, ArrayRef, DictionaryArray, Int32Array, Int64Array, RecordBatch, StringArray,
+};
 use arrow_select::interleave::interleave;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReader;
 
@@ -139,25 +143,23 @@ impl Source {
         Ok(())
     }
 
-    /// The trial of row `i` of `batch` as far as records go (0 where a record holds all trials).
-    fn trial(&self, batch: &RecordBatch, i: usize) -> i64 {
-        match Record::of(self.table) {
-            Record::Trial => batch.column(1).as_primitive::<Int64Type>().value(i),
-            Record::Row | Record::Job => 0,
-        }
+    /// The column holding the trial as far as records go (none where a record holds all trials).
+    fn trials<'b>(&self, batch: &'b RecordBatch) -> Option<&'b Int64Array> {
+        (Record::of(self.table) == Record::Trial)
+            .then(|| batch.column(1).as_primitive::<Int64Type>())
     }
 
-    /// Whether row `i` of `batch` belongs to the head record (row `i - 1`, if in this batch, does).
-    fn continues(&self, batch: &RecordBatch, i: usize) -> bool {
+    /// Whether row `i` of a batch (its `keys` and `trials`) belongs to the head record (row
+    /// `i - 1`, if in this batch, does).
+    fn continues(&self, keys: &KeyColumn, trials: Option<&Int64Array>, i: usize) -> bool {
         if Record::of(self.table) == Record::Row {
             return false;
         }
-        let keys = KeyColumn::of(batch);
         // Equal dictionary indices are equal keys; only a change of index needs the text.
         let same_index = matches!(keys, KeyColumn::Dictionary(d)
             if i > 0 && d.keys().value(i) == d.keys().value(i - 1));
         let same_key = same_index || keys.text(i) == self.head_text;
-        same_key && self.trial(batch, i) == self.head.1
+        same_key && trials.map_or(0, |t| t.value(i)) == self.head.1
     }
 
     /// Take the record at the current row as the head, checking it comes after `previous`.
@@ -166,7 +168,7 @@ impl Source {
             return Ok(());
         };
         let text = KeyColumn::of(batch).text(self.pos);
-        let trial = self.trial(batch, self.pos);
+        let trial = self.trials(batch).map_or(0, |t| t.value(self.pos));
         let key = parse_job_key_hex(text).map_err(|e| self.bad(e.to_string()))?;
         if previous.is_some_and(|p| p >= (key, trial)) {
             return Err(self.bad(format!(
@@ -185,12 +187,13 @@ impl Source {
         let mut rows = 0;
         while let Some((batch, number)) = &self.batch {
             let n = batch.num_rows();
+            let (keys, trials) = (KeyColumn::of(batch), self.trials(batch));
             let start = self.pos;
             let mut end = start + 1;
-            while end < n && self.continues(batch, end) {
+            while end < n && self.continues(&keys, trials, end) {
                 end += 1;
             }
-            picks.add(batch, *number, start..end, self.head.0);
+            picks.add(batch, *number, start..end, (self.head.0, &self.head_text));
             rows += end - start;
             self.pos = end;
             if end < n {
@@ -198,7 +201,7 @@ impl Source {
             }
             self.next_batch(numbers)?;
             let more = match &self.batch {
-                Some((next, _)) => self.continues(next, 0),
+                Some((next, _)) => self.continues(&KeyColumn::of(next), self.trials(next), 0),
                 None => false,
             };
             if !more {
@@ -218,9 +221,11 @@ struct Picks {
     batches: Vec<(RecordBatch, u64)>,
     /// (index into `batches`, row) per output row.
     rows: Vec<(usize, usize)>,
-    /// Per output row, its job among `jobs` (for the dictionary `job_key` of curves and signals).
+    /// For the dictionary `job_key` of curves and signals (not kept for `jobs`): each output row's
+    /// job, and the jobs' key texts with the last job's key.
     job_of_row: Vec<i32>,
-    jobs: Vec<JobKey>,
+    job_texts: StringBuilder,
+    last_job: Option<JobKey>,
 }
 
 impl Picks {
@@ -230,17 +235,13 @@ impl Picks {
             batches: Vec::new(),
             rows: Vec::new(),
             job_of_row: Vec::new(),
-            jobs: Vec::new(),
+            job_texts: StringBuilder::new(),
+            last_job: None,
         }
     }
 
-    fn add(
-        &mut self,
-        batch: &RecordBatch,
-        number: u64,
-        range: std::ops::Range<usize>,
-        key: JobKey,
-    ) {
+    /// Pick rows `range` of `batch` (numbered `number`), all of the job `key` (and its text).
+    fn add(&mut self, batch: &RecordBatch, number: u64, range: Range<usize>, key: (JobKey, &str)) {
         let b = match self.batches.iter().rposition(|(_, n)| *n == number) {
             Some(b) => b,
             None => {
@@ -248,14 +249,15 @@ impl Picks {
                 self.batches.len() - 1
             }
         };
-        if self.jobs.last() != Some(&key) {
-            self.jobs.push(key);
+        if self.table != Table::Jobs {
+            if self.last_job != Some(key.0) {
+                self.last_job = Some(key.0);
+                self.job_texts.append_value(key.1);
+            }
+            let job = (self.job_texts.len() - 1) as i32;
+            self.job_of_row.extend(range.clone().map(|_| job));
         }
-        let job = (self.jobs.len() - 1) as i32;
-        for row in range {
-            self.rows.push((b, row));
-            self.job_of_row.push(job);
-        }
+        self.rows.extend(range.map(|row| (b, row)));
     }
 }
 
@@ -270,11 +272,7 @@ impl SinkBuffer for Picks {
         for c in 0..schema.fields().len() {
             if c == 0 && self.table != Table::Jobs {
                 // The encoders' dictionary job_key (see `schema::batch_schema`): one value per job.
-                let values: StringArray = self
-                    .jobs
-                    .iter()
-                    .map(|&k| Some(crate::key::job_key_hex(k)))
-                    .collect();
+                let values = self.job_texts.finish();
                 let keys = Int32Array::from(std::mem::take(&mut self.job_of_row));
                 let dict =
                     DictionaryArray::<Int32Type>::try_new(keys, Arc::new(values)).map_err(arrow)?;
@@ -291,8 +289,7 @@ impl SinkBuffer for Picks {
         let batch = RecordBatch::try_new(schema.clone(), columns).map_err(arrow)?;
         self.batches.clear();
         self.rows.clear();
-        self.job_of_row.clear();
-        self.jobs.clear();
+        self.last_job = None;
         Ok(batch)
     }
 }

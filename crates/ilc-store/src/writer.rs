@@ -16,7 +16,7 @@ use crate::layout::{
 use crate::lock::{FolderLock, LockInfo};
 use crate::manifest::{
     manifest_writers, read_live_manifests, read_writer_manifest, remove_writer_manifest,
-    union_manifest, write_manifest, Manifest,
+    union_manifest, write_manifest, Manifest, PartEntry,
 };
 use crate::merge::{merge_tables, tiered_victims};
 use crate::part::{FileMeta, PartFormat};
@@ -571,14 +571,14 @@ impl ResultsWriter {
             })
             .filter(|(_, victims)| !victims.is_empty())
             .collect();
-        report.parts_written += merge_tables(
-            &self.dir,
-            &self.ctx,
-            &mut self.manifest,
-            &work,
-            self.options.target_part_rows,
-        )?;
+        report.parts_written += self.merge(&work)?;
         Ok(report)
+    }
+
+    /// Merge each table's listed parts (see [`merge_tables`]); returns the files written.
+    fn merge(&mut self, work: &[(Table, Vec<PartEntry>)]) -> Result<usize> {
+        let split_rows = self.options.target_part_rows;
+        merge_tables(&self.dir, &self.ctx, &mut self.manifest, work, split_rows)
     }
 
     /// Commit, merge every remaining small part of each table into files of about
@@ -599,13 +599,7 @@ impl ResultsWriter {
             })
             .filter(|(_, small)| small.len() >= 2)
             .collect();
-        merge_tables(
-            &self.dir,
-            &self.ctx,
-            &mut self.manifest,
-            &work,
-            self.options.target_part_rows,
-        )?;
+        self.merge(&work)?;
         if self.ctx.writer != MAIN_WRITER {
             // Only removed when empty; the next open recreates it.
             let _ = std::fs::remove_dir(writer_staging_dir(&self.dir, &self.ctx.writer));

@@ -178,22 +178,26 @@ fn ilc_store_test_keys(path: &Path) -> Vec<String> {
         .collect()
 }
 
-#[test]
-fn a_crash_between_a_merge_commit_and_its_clean_up_is_finished_on_open() {
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("out");
+/// Jobs 0..30 in six commits of five, never merged: six parts per table.
+fn six_unmerged_commits(dir: &Path) {
     let opts = WriterOptions {
         merge_fan_in: 1000,
         ..small_options()
     };
-    let (mut w, _) = ResultsWriter::open(&dir, spec("c", SISO), OpenMode::Resume, opts).unwrap();
+    let (mut w, _) = ResultsWriter::open(dir, spec("c", SISO), OpenMode::Resume, opts).unwrap();
     for k in 0..30u128 {
         w.push(record(k, SISO)).unwrap();
         if k % 5 == 4 {
             w.commit().unwrap();
         }
     }
-    drop(w);
+}
+
+#[test]
+fn a_crash_between_a_merge_commit_and_its_clean_up_is_finished_on_open() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    six_unmerged_commits(&dir);
     // Keep the pre-merge parts, compact, then rebuild the state a crash right after the merge's manifest
     // commit leaves: old parts still in the table folders, merged parts still in staging.
     let old = tmp.path().join("old");
@@ -264,18 +268,7 @@ fn a_crash_between_a_merge_commit_and_its_clean_up_is_finished_on_open() {
 fn a_merge_failing_for_one_table_commits_none_of_them() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
-    let opts = WriterOptions {
-        merge_fan_in: 1000,
-        ..small_options()
-    };
-    let (mut w, _) = ResultsWriter::open(&dir, spec("c", SISO), OpenMode::Resume, opts).unwrap();
-    for k in 0..30u128 {
-        w.push(record(k, SISO)).unwrap();
-        if k % 5 == 4 {
-            w.commit().unwrap();
-        }
-    }
-    drop(w);
+    six_unmerged_commits(&dir);
     let listing = || -> Vec<Vec<std::path::PathBuf>> {
         let r = ResultsReader::open(&dir).unwrap();
         Table::ALL.iter().map(|t| r.part_paths(*t)).collect()
