@@ -852,15 +852,22 @@ impl JobState {
         let st = self;
         let out = &mut st.outcome;
         out.trials_run = trial;
-        for (k, norm) in s.recorded_norms.iter().enumerate() {
+        // `final_norms` holds this trial's recorded norms from here on: the checks below read
+        // them there (one index, not two into `curves`).
+        let recorded = s.recorded_norms.iter().zip(out.curves.iter_mut());
+        let kept = out.final_norms.iter_mut().zip(out.best_norms.iter_mut());
+        for ((norm, curve), ((fin, best), best_trial)) in
+            recorded.zip(kept.zip(out.best_trials.iter_mut()))
+        {
             let v = norms.eval(*norm, Samples::All);
-            out.curves[k].push(v);
-            out.final_norms[k] = v;
-            if v < out.best_norms[k] {
-                out.best_norms[k] = v;
-                out.best_trials[k] = trial;
+            curve.push(v);
+            *fin = v;
+            if v < *best {
+                *best = v;
+                *best_trial = trial;
             }
         }
+        let now = &out.final_norms;
         // Without a lead no sample is uncontrollable: the sup of none is +0 (what
         // `Norm::eval_maxima(&[], dt)` gives; tested), without a call per trial.
         out.uncontrollable_error_sup = if lam == 0 {
@@ -870,7 +877,7 @@ impl JobState {
         };
         // Without a lead every sample is controllable: reuse the recorded sup norm.
         out.controllable_error_sup = match st.sup_idx {
-            Some(k) if lam == 0 => out.curves[k][trial - 1],
+            Some(k) if lam == 0 => now[k],
             _ => norms.eval(Norm::Sup, Samples::Controllable),
         };
         if lam > 0 && out.uncontrollable_error_sup != 0.0 {
@@ -885,7 +892,7 @@ impl JobState {
         );
         for (check, hist) in out.ratio_checks.iter_mut().zip(st.ratio_hist.iter_mut()) {
             let v = if lam == 0 {
-                out.curves[hist.0][trial - 1]
+                now[hist.0]
             } else {
                 norms.eval(check.norm, Samples::Controllable)
             };
@@ -914,7 +921,7 @@ impl JobState {
         }
         // Stop rules: divergence, tolerance, trial budget.
         let sup = match st.sup_idx {
-            Some(k) => out.curves[k][trial - 1],
+            Some(k) => now[k],
             None => norms.eval(Norm::Sup, Samples::All),
         };
         let mut stop = None;
@@ -924,7 +931,7 @@ impl JobState {
             stop = Some(Termination::DivergedThreshold { trial });
         } else {
             let tol_value = match st.tol_idx {
-                Some(k) => out.curves[k][trial - 1],
+                Some(k) => now[k],
                 None => norms.eval(s.tolerance_norm, Samples::All),
             };
             if tol_value <= s.tolerance && out.trials_to_tol.is_none() {

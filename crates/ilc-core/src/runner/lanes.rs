@@ -13,7 +13,9 @@
 //! computes zeros, never denormals or NaNs), and the block ends when all its jobs have stopped.
 
 use super::{new_state, reference_term, JobInput, JobOutcome, JobState, Samples, TrialNorms};
-use crate::kernel::{LaneBlock, LaneLaw, StateSpaceLanes, LANES, NARROW_LANES, TAIL_LANES};
+use crate::kernel::{
+    LaneBlock, LaneLaw, LaneSums, StateSpaceLanes, LANES, NARROW_LANES, TAIL_LANES,
+};
 use crate::law::E0Convention;
 use crate::norm::{lp_root, Norm, LP_DIRECT_FLOOR};
 use crate::operator::Operator;
@@ -225,6 +227,8 @@ impl Driver<'_> {
                     dt,
                     amax: &mut self.amax,
                     have_amax: false,
+                    all: None,
+                    ctrl: None,
                 };
                 if let Some(t) = st.record_trial(job.settings, trial, lam, n, &mut norms, u_finite)
                 {
@@ -264,9 +268,28 @@ struct LaneNorms<'a, const W: usize> {
     dt: f64,
     amax: &'a mut [f64],
     have_amax: bool,
+    /// The lane's sums over all samples and over the controllable ones, once formed: a trial
+    /// asks for several norms of each part.
+    all: Option<LaneSums>,
+    ctrl: Option<LaneSums>,
 }
 
 impl<const W: usize> LaneNorms<'_, W> {
+    /// The lane's sums over all samples, or over the controllable ones (the same for lam = 0).
+    #[inline]
+    fn sums(&mut self, controllable: bool) -> LaneSums {
+        let controllable = controllable && self.lam > 0;
+        let slot = if controllable {
+            &mut self.ctrl
+        } else {
+            &mut self.all
+        };
+        match *slot {
+            Some(s) => s,
+            None => *slot.insert(self.blk.sums(self.lane, controllable, self.lam)),
+        }
+    }
+
     fn general(&mut self, norm: Norm, part: Samples) -> f64 {
         if !self.have_amax {
             self.blk.sample_maxima(self.lane, self.amax);
@@ -282,6 +305,7 @@ impl<const W: usize> LaneNorms<'_, W> {
 }
 
 impl<const W: usize> TrialNorms for LaneNorms<'_, W> {
+    #[inline]
     fn eval(&mut self, norm: Norm, part: Samples) -> f64 {
         let sup = matches!(norm, Norm::Sup) || matches!(norm, Norm::Lp(p) if p.is_infinite());
         if part == Samples::Uncontrollable {
@@ -293,9 +317,7 @@ impl<const W: usize> TrialNorms for LaneNorms<'_, W> {
                 self.general(norm, part)
             };
         }
-        let s = self
-            .blk
-            .sums(self.lane, part == Samples::Controllable, self.lam);
+        let s = self.sums(part == Samples::Controllable);
         let direct = match norm {
             _ if sup => return s.sup,
             Norm::Lp(1.0) => s.l1,
