@@ -93,6 +93,15 @@ impl Default for WriterOptions {
     }
 }
 
+impl WriterOptions {
+    /// Parts below this many rows (the target over the fan-in) are merged by
+    /// [`ResultsWriter::finish`]. Fewer than the fan-in of them are left per size tier, so a
+    /// finish rewrites fewer than [`WriterOptions::target_part_rows`] rows of a table.
+    pub fn finish_merge_rows(&self) -> u64 {
+        self.target_part_rows / self.merge_fan_in.max(2) as u64
+    }
+}
+
 /// What opening a folder found and did.
 #[derive(Debug, Clone, Default)]
 pub struct OpenReport {
@@ -581,10 +590,17 @@ impl ResultsWriter {
         merge_tables(&self.dir, &self.ctx, &mut self.manifest, work, split_rows)
     }
 
-    /// Commit, merge every remaining small part of each table into files of about
-    /// [`WriterOptions::target_part_rows`] rows, and release the lock. Returns the final manifest.
+    /// Commit, merge each table's smallest parts (below [`WriterOptions::finish_merge_rows`])
+    /// into one, and release the lock. Returns the final manifest.
+    ///
+    /// Parts at or above that size stay as they are: there are fewer than
+    /// [`WriterOptions::merge_fan_in`] of them below the target (a full tier is merged during the
+    /// run), so rewriting them would give readers a few files fewer for up to the target's rows of
+    /// work after the last job (a million-job sweep spent 1.5-2.2 s so). `compact` merges
+    /// everything.
     pub fn finish(mut self) -> Result<Manifest> {
         self.commit()?;
+        let below = self.options.finish_merge_rows();
         let work: Vec<_> = Table::ALL
             .into_iter()
             .map(|table| {
@@ -592,7 +608,7 @@ impl ResultsWriter {
                     .manifest
                     .parts(table)
                     .iter()
-                    .filter(|p| p.rows < self.options.target_part_rows)
+                    .filter(|p| p.rows < below)
                     .cloned()
                     .collect();
                 (table, small)

@@ -39,8 +39,8 @@ fn expected(n: u128) -> Tables {
 }
 
 /// Write `n` jobs in a scrambled order, committing every `per_commit`; returns the most part files each
-/// table had after any commit.
-fn write_many(dir: &Path, n: u128, per_commit: u128) -> [usize; 3] {
+/// table had after any commit, and each table's parts (file, rows) just before `finish`.
+fn write_many(dir: &Path, n: u128, per_commit: u128) -> ([usize; 3], [Vec<(String, u64)>; 3]) {
     let (mut w, _) =
         ResultsWriter::open(dir, spec("c", SISO), OpenMode::Resume, small_options()).unwrap();
     let mut most = [0; 3];
@@ -53,8 +53,13 @@ fn write_many(dir: &Path, n: u128, per_commit: u128) -> [usize; 3] {
             }
         }
     }
+    w.commit().unwrap();
+    let before = Table::ALL.map(|t| {
+        let parts = w.manifest().parts(t).iter();
+        parts.map(|p| (p.file.clone(), p.rows)).collect()
+    });
     w.finish().unwrap();
-    most
+    (most, before)
 }
 
 #[test]
@@ -62,7 +67,7 @@ fn tiered_merging_bounds_the_file_count_and_keeps_every_row() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
     // 100 commits of 2 jobs; fan-in 4, target 40 rows.
-    let most = write_many(&dir, 200, 2);
+    let (most, before) = write_many(&dir, 200, 2);
     let r = ResultsReader::open(&dir).unwrap();
     let files: Vec<usize> = Table::ALL
         .iter()
@@ -70,6 +75,9 @@ fn tiered_merging_bounds_the_file_count_and_keeps_every_row() {
         .collect();
     // Without merging each table would have up to 100 files. With it: full files (rows / target) plus at
     // most fan_in per size tier below the target (tiers of 4: [1,4), [4,16), [16,40)).
+    let finish_rows = small_options().finish_merge_rows();
+    assert_eq!(finish_rows, 10);
+    let mut kept_any = false;
     for (i, t) in Table::ALL.into_iter().enumerate() {
         let rows = r.manifest().rows(t) as usize;
         let bound = rows.div_ceil(40) + 4 * 3;
@@ -78,13 +86,34 @@ fn tiered_merging_bounds_the_file_count_and_keeps_every_row() {
             "{t}: {} files during the run, bound {bound} ({rows} rows)",
             most[i]
         );
-        // After finish the small files are merged too.
+        // finish merges the parts below target / fan-in = 10 rows into one and leaves the others
+        // as they were: the same files, fewer than fan-in of them per tier in [10, 40).
+        let after: Vec<(String, u64)> = r
+            .manifest()
+            .parts(t)
+            .iter()
+            .map(|p| (p.file.clone(), p.rows))
+            .collect();
+        let (big, small): (Vec<_>, Vec<_>) = before[i].iter().partition(|p| p.1 >= finish_rows);
+        for p in &big {
+            assert!(after.contains(p), "{t}: finish rewrote {p:?}");
+        }
+        kept_any |= big.iter().any(|p| p.1 < 40);
+        let merged = usize::from(small.len() >= 2);
+        let left = if merged == 1 { 0 } else { small.len() };
+        assert_eq!(after.len(), big.len() + merged + left, "{t}: {after:?}");
         assert!(
-            files[i] <= rows.div_ceil(40) + 1,
+            after.iter().filter(|p| p.1 < finish_rows).count() <= 1,
+            "{t}: {after:?}"
+        );
+        assert!(
+            files[i] <= rows.div_ceil(40) + 3 * 2 + 1,
             "{t}: {} files after finish ({rows} rows)",
             files[i]
         );
     }
+    // The layout exercises the rule: some part between 10 and 40 rows outlives finish.
+    assert!(kept_any, "{before:?}");
     assert!(most[0] < 30, "{most:?}");
     eprintln!("most part files during the run {most:?}, after finish {files:?}");
     assert_eq!(read_sorted(&dir), expected(200));
