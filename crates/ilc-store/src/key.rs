@@ -11,16 +11,45 @@ pub fn job_key_hex(key: JobKey) -> String {
     format!("{key:032x}")
 }
 
-/// Parse the `job_key` column text back into a key (exactly 32 hex digits).
+/// Parse the `job_key` column text back into a key (exactly 32 hex digits, either case).
+///
+/// Merges and resumes parse every key of a folder, so this is a branch-free pass of table
+/// lookups: 21 ns per key against 163 ns for a digit check plus `u128::from_str_radix`, whose
+/// per-digit branches and checked arithmetic dominate (`cargo bench -p ilc-store --bench keys`).
 pub fn parse_job_key_hex(text: &str) -> Result<JobKey> {
-    if text.len() != 32 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(StoreError::InvalidJobKey {
+    let b = text.as_bytes();
+    match (b.len() == 32).then(|| (hex_u64(&b[..16]), hex_u64(&b[16..]))) {
+        Some((Some(hi), Some(lo))) => Ok((u128::from(hi) << 64) | u128::from(lo)),
+        _ => Err(StoreError::InvalidJobKey {
             value: text.to_string(),
-        });
+        }),
     }
-    u128::from_str_radix(text, 16).map_err(|_| StoreError::InvalidJobKey {
-        value: text.to_string(),
-    })
+}
+
+/// The value of each byte as a hex digit, [`INVALID`] for the bytes that are none.
+const HEX_DIGIT: [u8; 256] = {
+    let mut t = [INVALID; 256];
+    let mut i = 0;
+    while i < 16 {
+        t[b"0123456789abcdef"[i] as usize] = i as u8;
+        t[b"0123456789ABCDEF"[i] as usize] = i as u8;
+        i += 1;
+    }
+    t
+};
+
+/// [`HEX_DIGIT`]'s mark of a byte that is not a hex digit (its high bit is set; no digit's is).
+const INVALID: u8 = 0xFF;
+
+/// The value of 16 hex digits, if they all are.
+fn hex_u64(digits: &[u8]) -> Option<u64> {
+    let (mut v, mut seen) = (0u64, 0u8);
+    for &c in digits {
+        let d = HEX_DIGIT[usize::from(c)];
+        seen |= d;
+        v = (v << 4) | u64::from(d & 0x0F);
+    }
+    (seen & 0x80 == 0).then_some(v)
 }
 
 #[cfg(test)]
@@ -54,6 +83,28 @@ mod tests {
             let text = job_key_hex(key);
             prop_assert_eq!(text.len(), 32);
             prop_assert_eq!(parse_job_key_hex(&text).unwrap(), key);
+        }
+
+        #[test]
+        fn parsing_agrees_with_the_standard_library(
+            digits in "[0-9a-fA-F]{30,34}",
+            bad in proptest::option::of((0usize..34, "[^0-9a-fA-F]")),
+        ) {
+            // Texts of 32 hex digits parse as `from_str_radix` reads them; everything else
+            // (other lengths, a sign, any other character anywhere) is rejected.
+            let mut text = digits;
+            if let Some((at, c)) = bad {
+                text.insert_str(at.min(text.len()), &c);
+            }
+            let std = (text.len() == 32 && text.bytes().all(|c| c.is_ascii_hexdigit()))
+                .then(|| u128::from_str_radix(&text, 16).unwrap());
+            prop_assert_eq!(parse_job_key_hex(&text).ok(), std);
+        }
+
+        #[test]
+        fn hex_of_any_case_parses(key in any::<u128>()) {
+            let upper = job_key_hex(key).to_uppercase();
+            prop_assert_eq!(parse_job_key_hex(&upper).unwrap(), key);
         }
 
         #[test]
