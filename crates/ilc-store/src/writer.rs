@@ -593,11 +593,11 @@ impl ResultsWriter {
     /// Commit, merge each table's smallest parts (below [`WriterOptions::finish_merge_rows`])
     /// into one, and release the lock. Returns the final manifest.
     ///
-    /// Parts at or above that size stay as they are: there are fewer than
-    /// [`WriterOptions::merge_fan_in`] of them below the target (a full tier is merged during the
-    /// run), so rewriting them would give readers a few files fewer for up to the target's rows of
-    /// work after the last job (a million-job sweep spent 1.5-2.2 s so). `compact` merges
-    /// everything.
+    /// Parts at or above that size stay as they are: below the target there are fewer than
+    /// [`WriterOptions::merge_fan_in`] of them per size tier (a full tier is merged during the
+    /// run), and rewriting them would give readers a few files fewer for up to fan-in times the
+    /// target's rows of work after the last job (a million-job sweep spent 1.5-2.2 s so).
+    /// `compact` merges everything.
     pub fn finish(mut self) -> Result<Manifest> {
         self.commit()?;
         let below = self.options.finish_merge_rows();
