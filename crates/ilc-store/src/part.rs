@@ -3,6 +3,8 @@
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, SyncSender};
+use std::thread::JoinHandle;
 
 use arrow_array::RecordBatch;
 use arrow_schema::{DataType, SchemaRef};
@@ -63,7 +65,9 @@ pub(crate) struct FileMeta {
     pub tool_version: String,
 }
 
-fn properties(
+/// The Parquet writer properties of a part file of `table` (compression, dictionaries, row-group
+/// size, sorting columns, footer metadata).
+pub(crate) fn properties(
     format: &PartFormat,
     meta: &FileMeta,
     table: Table,
@@ -128,11 +132,12 @@ fn properties(
     Ok(builder.build())
 }
 
-/// A part file being written under its temporary name.
+/// A part file created under its temporary name, with the Arrow writer's properties, schema
+/// and footer; its row groups are encoded separately ([`PartWriter::into_row_groups`]).
 pub(crate) struct PartWriter {
     path: PathBuf,
     writer: ArrowWriter<File>,
-    rows: u64,
+    schema: SchemaRef,
 }
 
 impl PartWriter {
@@ -154,18 +159,17 @@ impl PartWriter {
         Ok(Self {
             path,
             writer,
-            rows: 0,
+            schema: schema.clone(),
         })
     }
 
-    /// Append a batch.
-    pub(crate) fn write(&mut self, batch: &RecordBatch) -> Result<()> {
-        self.rows += batch.num_rows() as u64;
-        self.writer.write(batch).map_err(pq_err(&self.path))
+    /// The schema of the file's batches.
+    pub(crate) fn schema(&self) -> SchemaRef {
+        self.schema.clone()
     }
 
-    /// The same file, written row group by row group from column chunks encoded elsewhere
-    /// ([`encode_row_group`], e.g. on other threads): nothing has been written to it yet.
+    /// The file, written row group by row group from column chunks encoded elsewhere
+    /// ([`encode_row_group`], [`SplitEncoder`], on other threads): nothing is written to it yet.
     pub(crate) fn into_row_groups(self) -> Result<RowGroupPart> {
         let (writer, factory) = self
             .writer
@@ -179,12 +183,6 @@ impl PartWriter {
             finished: false,
         })
     }
-
-    /// Write the footer and fsync; returns (rows, bytes). The file is complete and durable afterwards.
-    pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
-        self.writer.finish().map_err(pq_err(&self.path))?;
-        Ok((self.rows, durable_size(self.writer.inner(), &self.path)?))
-    }
 }
 
 /// fsyncs a finished part file and returns its size in bytes.
@@ -194,7 +192,7 @@ fn durable_size(file: &File, path: &Path) -> Result<u64> {
 }
 
 /// A part file written from row groups encoded separately: the same properties, schema and
-/// footer as [`PartWriter`], so the file is byte for byte the one [`PartWriter`] writes from
+/// footer as the Arrow writer's, so the file is byte for byte the one `ArrowWriter` writes from
 /// the same batches cut at the same row-group boundaries.
 pub(crate) struct RowGroupPart {
     path: PathBuf,
@@ -226,7 +224,8 @@ impl RowGroupPart {
         Ok(())
     }
 
-    /// Write the footer and fsync; returns (rows, bytes), as [`PartWriter::finish`].
+    /// Write the footer and fsync; returns (rows, bytes). The file is complete and durable
+    /// afterwards.
     pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
         self.writer.finish().map_err(pq_err(&self.path))?;
         let bytes = durable_size(self.writer.inner(), &self.path)?;
@@ -249,15 +248,40 @@ impl Drop for RowGroupPart {
 /// exactly as the Arrow writer does (leaves of each column in schema order), and closes them.
 pub(crate) fn encode_row_group(
     schema: &SchemaRef,
-    mut writers: Vec<ArrowColumnWriter>,
+    writers: Vec<ArrowColumnWriter>,
     batches: impl Iterator<Item = Result<RecordBatch>>,
     path: &Path,
     table: Table,
 ) -> Result<Vec<ArrowColumnChunk>> {
+    let mut fields = FieldWriters {
+        fields: 0..schema.fields().len(),
+        writers,
+    };
     for batch in batches {
-        let batch = batch?;
-        let mut leaf_writers = writers.iter_mut();
-        for (field, column) in schema.fields().iter().zip(batch.columns()) {
+        fields.write(schema, &batch?, path, table)?;
+    }
+    fields.close(path)
+}
+
+/// The column writers of one row group for the schema's fields `fields` (their leaves, in
+/// schema order): all of them, or one share of a row group encoded on several threads.
+struct FieldWriters {
+    fields: std::ops::Range<usize>,
+    writers: Vec<ArrowColumnWriter>,
+}
+
+impl FieldWriters {
+    /// Encode `batch`'s columns of these fields.
+    fn write(
+        &mut self,
+        schema: &SchemaRef,
+        batch: &RecordBatch,
+        path: &Path,
+        table: Table,
+    ) -> Result<()> {
+        let mut leaf_writers = self.writers.iter_mut();
+        let fields = schema.fields()[self.fields.clone()].iter();
+        for (field, column) in fields.zip(&batch.columns()[self.fields.clone()]) {
             for leaf in compute_leaves(field, column).map_err(pq_err(path))? {
                 let Some(w) = leaf_writers.next() else {
                     return Err(StoreError::Internal {
@@ -270,11 +294,213 @@ pub(crate) fn encode_row_group(
                 w.write(&leaf).map_err(pq_err(path))?;
             }
         }
+        Ok(())
     }
-    writers
-        .into_iter()
-        .map(|w| w.close().map_err(pq_err(path)))
-        .collect()
+
+    /// The encoded column chunks, in schema order.
+    fn close(self, path: &Path) -> Result<Vec<ArrowColumnChunk>> {
+        let chunks = self
+            .writers
+            .into_iter()
+            .map(|w| w.close().map_err(pq_err(path)));
+        chunks.collect()
+    }
+}
+
+/// Writes a stream of batches into a [`RowGroupPart`], cutting row groups every `row_group_rows`
+/// rows as the Arrow writer does, and encoding the second half of every row group's columns on
+/// a helper thread while the calling thread encodes the first: a merged file (45 columns for
+/// the jobs table) is encoded on two cores. The bytes are those of the Arrow writer: each
+/// column chunk is encoded alone and they are appended in schema order.
+pub(crate) struct SplitEncoder {
+    part: RowGroupPart,
+    schema: SchemaRef,
+    table: Table,
+    row_group_rows: usize,
+    /// The row group being filled and its rows.
+    group: Option<SplitGroup>,
+    rows: usize,
+    index: usize,
+}
+
+/// One row group in [`SplitEncoder`]: the first fields' writers here, the rest on `helper`.
+struct SplitGroup {
+    own: FieldWriters,
+    helper: Option<Helper>,
+}
+
+/// A thread encoding one row group's later fields from the batches it is sent.
+struct Helper {
+    batches: Option<SyncSender<RecordBatch>>,
+    thread: Option<JoinHandle<Result<Vec<ArrowColumnChunk>>>>,
+}
+
+impl SplitEncoder {
+    /// Write `part` (nothing written yet) with row groups of `row_group_rows` rows.
+    pub(crate) fn new(
+        part: RowGroupPart,
+        schema: SchemaRef,
+        table: Table,
+        row_group_rows: usize,
+    ) -> Self {
+        Self {
+            part,
+            schema,
+            table,
+            row_group_rows: row_group_rows.max(1),
+            group: None,
+            rows: 0,
+            index: 0,
+        }
+    }
+
+    /// Append a batch, cut where the row groups end.
+    pub(crate) fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        let mut rest = batch.clone();
+        while rest.num_rows() > 0 {
+            let take = rest.num_rows().min(self.row_group_rows - self.rows);
+            let piece = rest.slice(0, take);
+            rest = rest.slice(take, rest.num_rows() - take);
+            let group = match self.group.as_mut() {
+                Some(g) => g,
+                None => {
+                    let g = self.start_group()?;
+                    self.group.insert(g)
+                }
+            };
+            group.write(&self.schema, &piece, &self.part.path, self.table)?;
+            self.rows += take;
+            if self.rows == self.row_group_rows {
+                self.close_group()?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Append the last row group, write the footer and fsync; returns (rows, bytes).
+    pub(crate) fn finish(mut self) -> Result<(u64, u64)> {
+        if self.rows > 0 {
+            self.close_group()?;
+        }
+        self.part.finish()
+    }
+
+    fn start_group(&self) -> Result<SplitGroup> {
+        let mut writers = self.part.column_writers(self.index)?;
+        let n = self.schema.fields().len();
+        // A flat schema has one leaf per field: its fields split at a leaf. Otherwise (never
+        // for the results tables) the whole row group is encoded here.
+        let half = if writers.len() == n && n >= 2 {
+            n / 2
+        } else {
+            n
+        };
+        let later = writers.split_off(if half == n { writers.len() } else { half });
+        let own = FieldWriters {
+            fields: 0..half,
+            writers,
+        };
+        let helper = (half < n)
+            .then(|| {
+                let fields = FieldWriters {
+                    fields: half..n,
+                    writers: later,
+                };
+                Helper::start(fields, self.schema.clone(), &self.part.path, self.table)
+            })
+            .transpose()?;
+        Ok(SplitGroup { own, helper })
+    }
+
+    fn close_group(&mut self) -> Result<()> {
+        let rows = std::mem::take(&mut self.rows) as u64;
+        self.index += 1;
+        let Some(group) = self.group.take() else {
+            return Ok(());
+        };
+        let chunks = group.close(&self.part.path)?;
+        self.part.append(chunks, rows)
+    }
+}
+
+impl SplitGroup {
+    fn write(
+        &mut self,
+        schema: &SchemaRef,
+        batch: &RecordBatch,
+        path: &Path,
+        table: Table,
+    ) -> Result<()> {
+        if let Some(h) = self.helper.as_mut() {
+            h.send(batch.clone(), path)?;
+        }
+        self.own.write(schema, batch, path, table)
+    }
+
+    /// Every chunk of the row group, in schema order.
+    fn close(mut self, path: &Path) -> Result<Vec<ArrowColumnChunk>> {
+        let own = self.own.close(path);
+        let later = match self.helper.take() {
+            Some(mut h) => h.finish(path)?,
+            None => Vec::new(),
+        };
+        let mut chunks = own?;
+        chunks.extend(later);
+        Ok(chunks)
+    }
+}
+
+impl Helper {
+    fn start(fields: FieldWriters, schema: SchemaRef, path: &Path, table: Table) -> Result<Self> {
+        let (batches, queue) = sync_channel::<RecordBatch>(2);
+        let file = path.to_path_buf();
+        let thread = std::thread::Builder::new()
+            .name("ilc-store-cols".into())
+            .spawn(move || {
+                let mut fields = fields;
+                for batch in queue {
+                    fields.write(&schema, &batch, &file, table)?;
+                }
+                fields.close(&file)
+            })
+            .map_err(io_err("start a column encoder thread for", path))?;
+        Ok(Self {
+            batches: Some(batches),
+            thread: Some(thread),
+        })
+    }
+
+    /// Queue a batch; if the thread stopped (an error), that error.
+    fn send(&mut self, batch: RecordBatch, path: &Path) -> Result<()> {
+        match self.batches.as_ref().map(|b| b.send(batch)) {
+            Some(Ok(())) => Ok(()),
+            _ => self.finish(path).map(|_| ()),
+        }
+    }
+
+    /// Wait for the thread: its chunks, or its error.
+    fn finish(&mut self, path: &Path) -> Result<Vec<ArrowColumnChunk>> {
+        self.batches = None;
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(done)) => done,
+            Some(Err(_)) => Err(StoreError::Internal {
+                what: format!("encoding columns of {} panicked", path.display()),
+            }),
+            None => Err(StoreError::Internal {
+                what: format!("the column encoder of {} stopped early", path.display()),
+            }),
+        }
+    }
+}
+
+impl Drop for Helper {
+    /// A row group abandoned on an error: the thread ends once its queue closes.
+    fn drop(&mut self) {
+        self.batches = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// Open a part file for reading, checking its columns against `expected` (names and types, in order).

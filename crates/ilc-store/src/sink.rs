@@ -20,7 +20,7 @@ use crate::error::{Result, StoreError};
 use crate::key::JobKey;
 use crate::layout::{fsync_dir, part_name, remove_file, rename, table_dir, writer_staging_dir};
 use crate::manifest::PartEntry;
-use crate::part::{encode_row_group, FileMeta, PartFormat, PartWriter, RowGroupPart};
+use crate::part::{encode_row_group, FileMeta, PartFormat, PartWriter, RowGroupPart, SplitEncoder};
 use crate::rows::TableRow;
 use crate::schema::{Table, TableSchemas};
 
@@ -106,17 +106,27 @@ struct OpenPart {
 }
 
 impl OpenPart {
-    /// Start writing `writer` (the file `tmp`, named `name`) on its own thread.
-    fn start(writer: PartWriter, name: String, tmp: PathBuf) -> Result<Self> {
+    /// Start writing `writer` (the file `tmp`, named `name`, of `table` with row groups of
+    /// `row_group_rows` rows) on its own thread, which encodes half of the columns and hands the
+    /// others to a helper ([`SplitEncoder`]).
+    fn start(
+        writer: PartWriter,
+        name: String,
+        tmp: PathBuf,
+        table: Table,
+        row_group_rows: usize,
+    ) -> Result<Self> {
         let (batches, queue) = sync_channel::<RecordBatch>(2);
         let thread = std::thread::Builder::new()
             .name("ilc-store-part".into())
             .spawn(move || {
-                let mut writer = writer;
+                let schema = writer.schema();
+                let part = writer.into_row_groups()?;
+                let mut encoder = SplitEncoder::new(part, schema, table, row_group_rows);
                 for batch in queue {
-                    writer.write(&batch)?;
+                    encoder.write(&batch)?;
                 }
-                writer.finish()
+                encoder.finish()
             })
             .map_err(|source| {
                 // The writer went down with the closure: only its file is left.
@@ -330,7 +340,8 @@ impl<'a, B: SinkBuffer> PartSink<'a, B> {
             &self.ctx.meta,
             self.table,
         )?;
-        self.current = Some(OpenPart::start(writer, name, tmp)?);
+        let rg_rows = self.ctx.format.row_group_rows;
+        self.current = Some(OpenPart::start(writer, name, tmp, self.table, rg_rows)?);
         Ok(())
     }
 
@@ -723,6 +734,73 @@ pub(crate) mod tests {
 
     pub(crate) fn staging(dir: &Path) {
         std::fs::create_dir_all(writer_staging_dir(dir, crate::layout::MAIN_WRITER)).unwrap();
+    }
+
+    /// `batches` of `table` written by the plain Arrow writer, and by [`SplitEncoder`] (half of
+    /// the columns on a helper thread): the two files' bytes.
+    fn arrow_and_split_bytes(
+        c: &WriteCtx,
+        dir: &Path,
+        table: Table,
+        batches: &[RecordBatch],
+    ) -> (Vec<u8>, Vec<u8>) {
+        let schema = c.schemas.get(table);
+        let props = crate::part::properties(&c.format, &c.meta, table, schema).unwrap();
+        let plain = dir.join("plain.parquet");
+        let file = std::fs::File::create(&plain).unwrap();
+        let mut w =
+            parquet::arrow::ArrowWriter::try_new(file, schema.clone(), Some(props)).unwrap();
+        for b in batches {
+            w.write(b).unwrap();
+        }
+        w.close().unwrap();
+        let split = dir.join("split.parquet");
+        let part = PartWriter::create(split.clone(), schema, &c.format, &c.meta, table).unwrap();
+        let rows = c.format.row_group_rows;
+        let mut enc =
+            SplitEncoder::new(part.into_row_groups().unwrap(), schema.clone(), table, rows);
+        for b in batches {
+            enc.write(b).unwrap();
+        }
+        let (written, bytes) = enc.finish().unwrap();
+        let total: usize = batches.iter().map(RecordBatch::num_rows).sum();
+        assert_eq!(written as usize, total);
+        let split = std::fs::read(&split).unwrap();
+        assert_eq!(bytes as usize, split.len());
+        (std::fs::read(&plain).unwrap(), split)
+    }
+
+    #[test]
+    fn the_split_encoder_writes_the_bytes_of_the_arrow_writer() {
+        // Row groups cut inside batches, at their ends, and larger than the whole file; batches of
+        // one row to 64; the jobs table (nulls, dictionaries) and the curves table.
+        for (row_group_rows, batch_rows) in [(1000, 16), (30, 7), (10, 10), (7, 64), (3, 1)] {
+            let c = ctx(row_group_rows, batch_rows);
+            let tmp = tempfile::tempdir().unwrap();
+            let jobs: Vec<RecordBatch> = job_rows(57)
+                .chunks(batch_rows)
+                .map(|rows| JobRow::encode(&c.schemas, rows).unwrap())
+                .collect();
+            let curves: Vec<RecordBatch> = curves(23)
+                .chunks(batch_rows.div_ceil(6))
+                .map(|rows| CurveRows::encode(&c.schemas, rows).unwrap())
+                .collect();
+            for (table, batches) in [(Table::Jobs, jobs), (Table::Curves, curves)] {
+                let (plain, split) = arrow_and_split_bytes(&c, tmp.path(), table, &batches);
+                let groups = parquet::file::reader::SerializedFileReader::new(
+                    std::fs::File::open(tmp.path().join("split.parquet")).unwrap(),
+                )
+                .map(|r| parquet::file::reader::FileReader::metadata(&r).num_row_groups())
+                .unwrap();
+                assert!(
+                    plain == split,
+                    "{table}, row groups of {row_group_rows}, batches of {batch_rows}: \
+                     {} against {} bytes ({groups} row groups)",
+                    split.len(),
+                    plain.len()
+                );
+            }
+        }
     }
 
     /// `rows` pushed through a one-file streaming sink into `dir`: the one part it wrote.
