@@ -280,8 +280,21 @@ impl FieldWriters {
         table: Table,
     ) -> Result<()> {
         let mut leaf_writers = self.writers.iter_mut();
-        let fields = schema.fields()[self.fields.clone()].iter();
-        for (field, column) in fields.zip(&batch.columns()[self.fields.clone()]) {
+        let (fields, columns) = (schema.fields(), batch.columns());
+        let (Some(fields), Some(columns)) = (
+            fields.get(self.fields.clone()),
+            columns.get(self.fields.clone()),
+        ) else {
+            return Err(StoreError::Internal {
+                what: format!(
+                    "{}: a batch of {} columns for the {table} table's {} fields",
+                    path.display(),
+                    columns.len(),
+                    fields.len()
+                ),
+            });
+        };
+        for (field, column) in fields.iter().zip(columns) {
             for leaf in compute_leaves(field, column).map_err(pq_err(path))? {
                 let Some(w) = leaf_writers.next() else {
                     return Err(StoreError::Internal {

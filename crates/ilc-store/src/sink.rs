@@ -803,6 +803,25 @@ pub(crate) mod tests {
         }
     }
 
+    #[test]
+    fn a_batch_of_another_table_is_an_error_of_the_split_encoder_and_leaves_no_file() {
+        let c = ctx(10, 4);
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("part.parquet");
+        let schema = c.schemas.get(Table::Jobs);
+        let part = PartWriter::create(path.clone(), schema, &c.format, &c.meta, Table::Jobs);
+        let part = part.unwrap().into_row_groups().unwrap();
+        let mut enc = SplitEncoder::new(part, schema.clone(), Table::Jobs, 10);
+        let jobs = JobRow::encode(&c.schemas, &job_rows(3)).unwrap();
+        enc.write(&jobs).unwrap();
+        // The curves table's batch has fewer columns than the jobs table has fields.
+        let wrong = CurveRows::encode(&c.schemas, &curves(3)).unwrap();
+        let err = enc.write(&wrong).unwrap_err();
+        assert!(err.to_string().contains("columns"), "{err}");
+        drop(enc);
+        assert!(!path.exists());
+    }
+
     /// `rows` pushed through a one-file streaming sink into `dir`: the one part it wrote.
     fn streamed_part<T: TableRow + Clone>(c: &WriteCtx, dir: &Path, rows: &[T]) -> StagedPart {
         staging(dir);
