@@ -1,7 +1,8 @@
 //! Parsing `job_key` texts, which merges and resumes do for every job of a folder:
 //! [`parse_job_key_hex`] against the standard library's digit check and `u128::from_str_radix`
-//! (the parser before session 19), on the same 100,000 keys in the same process. "elem/s" is
-//! keys per second.
+//! (the parser before session 19); and writing them, which every commit does for every job:
+//! [`job_key_hex`] against `format!("{:032x}")`. The same 100,000 keys in the same process;
+//! "elem/s" is keys per second.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use ilc_store::{job_key_hex, parse_job_key_hex};
@@ -38,6 +39,23 @@ fn keys(c: &mut Criterion) {
                 x ^= std_parse(black_box(t)).unwrap();
             }
             x
+        })
+    });
+    let keys: Vec<u128> = texts
+        .iter()
+        .map(|t| parse_job_key_hex(t).unwrap())
+        .collect();
+    group.bench_function("job_key_hex", |b| {
+        b.iter(|| {
+            keys.iter()
+                .map(|&k| job_key_hex(black_box(k)).len())
+                .sum::<usize>()
+        })
+    });
+    group.bench_function("format_032x", |b| {
+        b.iter(|| {
+            let f = |k: u128| format!("{k:032x}").len();
+            keys.iter().map(|&k| f(black_box(k))).sum::<usize>()
         })
     });
     group.finish();

@@ -7,8 +7,17 @@ use crate::error::{Result, StoreError};
 pub type JobKey = u128;
 
 /// The `job_key` column text of a key: 32 lowercase hex digits, most significant first.
+///
+/// Every commit formats each job's key (the jobs and curves tables), so the digits come from a
+/// table, not through `format!` (`cargo bench -p ilc-store --bench keys`).
 pub fn job_key_hex(key: JobKey) -> String {
-    format!("{key:032x}")
+    const DIGITS: &[u8; 16] = b"0123456789abcdef";
+    let mut text = [0u8; 32];
+    for (i, d) in text.iter_mut().enumerate() {
+        *d = DIGITS[((key >> (124 - 4 * i)) & 0xF) as usize];
+    }
+    // The digits are ASCII, so the bytes are UTF-8.
+    String::from_utf8_lossy(&text).into_owned()
 }
 
 /// Parse the `job_key` column text back into a key (exactly 32 hex digits, either case).
@@ -99,6 +108,11 @@ mod tests {
             let std = (text.len() == 32 && text.bytes().all(|c| c.is_ascii_hexdigit()))
                 .then(|| u128::from_str_radix(&text, 16).unwrap());
             prop_assert_eq!(parse_job_key_hex(&text).ok(), std);
+        }
+
+        #[test]
+        fn hex_is_what_format_writes(key in any::<u128>()) {
+            prop_assert_eq!(job_key_hex(key), format!("{key:032x}"));
         }
 
         #[test]
