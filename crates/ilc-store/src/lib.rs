@@ -68,6 +68,7 @@
 //! # }
 //! ```
 
+mod batch_thread;
 mod decode;
 mod encode;
 pub mod error;

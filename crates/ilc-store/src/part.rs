@@ -3,8 +3,6 @@
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{sync_channel, SyncSender};
-use std::thread::JoinHandle;
 
 use arrow_array::RecordBatch;
 use arrow_schema::{DataType, SchemaRef};
@@ -24,6 +22,7 @@ use parquet::schema::types::ColumnPath;
 
 use arrow_array::cast::AsArray;
 
+use crate::batch_thread::BatchThread;
 use crate::error::{io_err, pq_err, Result, StoreError};
 use crate::key::{parse_job_key_hex, JobKey};
 use crate::schema::{Table, SCHEMA_VERSION};
@@ -343,10 +342,7 @@ struct SplitGroup {
 }
 
 /// A thread encoding one row group's later fields from the batches it is sent.
-struct Helper {
-    batches: Option<SyncSender<RecordBatch>>,
-    thread: Option<JoinHandle<Result<Vec<ArrowColumnChunk>>>>,
-}
+type Helper = BatchThread<Vec<ArrowColumnChunk>>;
 
 impl SplitEncoder {
     /// Write `part` (nothing written yet) with row groups of `row_group_rows` rows.
@@ -399,8 +395,31 @@ impl SplitEncoder {
     }
 
     fn start_group(&self) -> Result<SplitGroup> {
-        let mut writers = self.part.column_writers(self.index)?;
-        let n = self.schema.fields().len();
+        let writers = self.part.column_writers(self.index)?;
+        SplitGroup::new(writers, &self.schema, &self.part.path, self.table)
+    }
+
+    fn close_group(&mut self) -> Result<()> {
+        let rows = std::mem::take(&mut self.rows) as u64;
+        self.index += 1;
+        let Some(group) = self.group.take() else {
+            return Ok(());
+        };
+        let chunks = group.close(&self.part.path)?;
+        self.part.append(chunks, rows)
+    }
+}
+
+impl SplitGroup {
+    /// The row group of `writers` (all of the schema's leaves): the first half of the fields
+    /// encoded by the caller, the second half on a helper thread.
+    fn new(
+        mut writers: Vec<ArrowColumnWriter>,
+        schema: &SchemaRef,
+        path: &Path,
+        table: Table,
+    ) -> Result<Self> {
+        let n = schema.fields().len();
         // A flat schema has one leaf per field: its fields split at a leaf. Otherwise (never
         // for the results tables) the whole row group is encoded here.
         let half = if writers.len() == n && n >= 2 {
@@ -419,24 +438,12 @@ impl SplitEncoder {
                     fields: half..n,
                     writers: later,
                 };
-                Helper::start(fields, self.schema.clone(), &self.part.path, self.table)
+                start_helper(fields, schema.clone(), path, table)
             })
             .transpose()?;
         Ok(SplitGroup { own, helper })
     }
 
-    fn close_group(&mut self) -> Result<()> {
-        let rows = std::mem::take(&mut self.rows) as u64;
-        self.index += 1;
-        let Some(group) = self.group.take() else {
-            return Ok(());
-        };
-        let chunks = group.close(&self.part.path)?;
-        self.part.append(chunks, rows)
-    }
-}
-
-impl SplitGroup {
     fn write(
         &mut self,
         schema: &SchemaRef,
@@ -445,7 +452,7 @@ impl SplitGroup {
         table: Table,
     ) -> Result<()> {
         if let Some(h) = self.helper.as_mut() {
-            h.send(batch.clone(), path)?;
+            h.send(batch.clone())?;
         }
         self.own.write(schema, batch, path, table)
     }
@@ -454,7 +461,7 @@ impl SplitGroup {
     fn close(mut self, path: &Path) -> Result<Vec<ArrowColumnChunk>> {
         let own = self.own.close(path);
         let later = match self.helper.take() {
-            Some(mut h) => h.finish(path)?,
+            Some(mut h) => h.finish()?,
             None => Vec::new(),
         };
         let mut chunks = own?;
@@ -463,57 +470,23 @@ impl SplitGroup {
     }
 }
 
-impl Helper {
-    fn start(fields: FieldWriters, schema: SchemaRef, path: &Path, table: Table) -> Result<Self> {
-        let (batches, queue) = sync_channel::<RecordBatch>(2);
-        let file = path.to_path_buf();
-        let thread = std::thread::Builder::new()
-            .name("ilc-store-cols".into())
-            .spawn(move || {
-                let mut fields = fields;
-                for batch in queue {
-                    fields.write(&schema, &batch, &file, table)?;
-                }
-                fields.close(&file)
-            })
-            .map_err(io_err("start a column encoder thread for", path))?;
-        Ok(Self {
-            batches: Some(batches),
-            thread: Some(thread),
-        })
-    }
-
-    /// Queue a batch; if the thread stopped (an error), that error.
-    fn send(&mut self, batch: RecordBatch, path: &Path) -> Result<()> {
-        match self.batches.as_ref().map(|b| b.send(batch)) {
-            Some(Ok(())) => Ok(()),
-            _ => self.finish(path).map(|_| ()),
+/// Start the thread encoding `fields` of the row group from the batches it is sent.
+fn start_helper(
+    fields: FieldWriters,
+    schema: SchemaRef,
+    path: &Path,
+    table: Table,
+) -> Result<Helper> {
+    let file = path.to_path_buf();
+    let what = format!("encoding columns of {}", path.display());
+    BatchThread::spawn("ilc-store-cols", what, move |queue| {
+        let mut fields = fields;
+        for batch in queue {
+            fields.write(&schema, &batch, &file, table)?;
         }
-    }
-
-    /// Wait for the thread: its chunks, or its error.
-    fn finish(&mut self, path: &Path) -> Result<Vec<ArrowColumnChunk>> {
-        self.batches = None;
-        match self.thread.take().map(JoinHandle::join) {
-            Some(Ok(done)) => done,
-            Some(Err(_)) => Err(StoreError::Internal {
-                what: format!("encoding columns of {} panicked", path.display()),
-            }),
-            None => Err(StoreError::Internal {
-                what: format!("the column encoder of {} stopped early", path.display()),
-            }),
-        }
-    }
-}
-
-impl Drop for Helper {
-    /// A row group abandoned on an error: the thread ends once its queue closes.
-    fn drop(&mut self) {
-        self.batches = None;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
+        fields.close(&file)
+    })
+    .map_err(io_err("start a column encoder thread for", path))
 }
 
 /// Open a part file for reading, checking its columns against `expected` (names and types, in order).

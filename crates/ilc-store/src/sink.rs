@@ -9,13 +9,12 @@
 use std::collections::VecDeque;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{sync_channel, SyncSender};
 use std::sync::{Condvar, Mutex};
-use std::thread::JoinHandle;
 
 use arrow_array::RecordBatch;
 use parquet::arrow::arrow_writer::ArrowColumnChunk;
 
+use crate::batch_thread::BatchThread;
 use crate::error::{Result, StoreError};
 use crate::key::JobKey;
 use crate::layout::{fsync_dir, part_name, remove_file, rename, table_dir, writer_staging_dir};
@@ -101,8 +100,8 @@ struct OpenPart {
     jobs: u64,
     /// Rows handed to the writer.
     rows: u64,
-    batches: Option<SyncSender<RecordBatch>>,
-    writer: Option<JoinHandle<Result<(u64, u64)>>>,
+    /// The file's writer; its result is the file's (rows, bytes).
+    writer: BatchThread<(u64, u64)>,
 }
 
 impl OpenPart {
@@ -116,60 +115,43 @@ impl OpenPart {
         table: Table,
         row_group_rows: usize,
     ) -> Result<Self> {
-        let (batches, queue) = sync_channel::<RecordBatch>(2);
-        let thread = std::thread::Builder::new()
-            .name("ilc-store-part".into())
-            .spawn(move || {
-                let schema = writer.schema();
-                let part = writer.into_row_groups()?;
-                let mut encoder = SplitEncoder::new(part, schema, table, row_group_rows);
-                for batch in queue {
-                    encoder.write(&batch)?;
-                }
-                encoder.finish()
-            })
-            .map_err(|source| {
-                // The writer went down with the closure: only its file is left.
-                let _ = remove_file(&tmp);
-                StoreError::Io {
-                    op: "start a writer thread for",
-                    path: tmp.clone(),
-                    source,
-                }
-            })?;
+        let what = format!("writing part file {name}");
+        let thread = BatchThread::spawn("ilc-store-part", what, move |queue| {
+            let schema = writer.schema();
+            let part = writer.into_row_groups()?;
+            let mut encoder = SplitEncoder::new(part, schema, table, row_group_rows);
+            for batch in queue {
+                encoder.write(&batch)?;
+            }
+            encoder.finish()
+        })
+        .map_err(|source| {
+            // The writer went down with the closure: only its file is left.
+            let _ = remove_file(&tmp);
+            StoreError::Io {
+                op: "start a writer thread for",
+                path: tmp.clone(),
+                source,
+            }
+        })?;
         Ok(Self {
             name,
             tmp,
             jobs: 0,
             rows: 0,
-            batches: Some(batches),
-            writer: Some(thread),
+            writer: thread,
         })
     }
 
     /// Queue `batch` for the file; an error of the writer thread is returned here or by `finish`.
     fn write(&mut self, batch: RecordBatch) -> Result<()> {
         self.rows += batch.num_rows() as u64;
-        let sent = self.batches.as_ref().map(|b| b.send(batch));
-        match sent {
-            Some(Ok(())) => Ok(()),
-            // The thread stopped: it failed on an earlier batch.
-            _ => self.finish().map(|_| ()),
-        }
+        self.writer.send(batch)
     }
 
     /// Wait for the writer: the file's (rows, bytes) once it is complete and fsynced.
     fn finish(&mut self) -> Result<(u64, u64)> {
-        self.batches = None;
-        match self.writer.take().map(JoinHandle::join) {
-            Some(Ok(done)) => done,
-            Some(Err(_)) => Err(StoreError::Internal {
-                what: format!("writing part file {} panicked", self.name),
-            }),
-            None => Err(StoreError::Internal {
-                what: format!("part file {} was already finished", self.name),
-            }),
-        }
+        self.writer.finish()
     }
 }
 
@@ -364,7 +346,7 @@ impl<'a, B: SinkBuffer> PartSink<'a, B> {
     /// Queue the end of the current file (its writer finishes it; `finish` waits).
     fn close_current(&mut self) {
         if let Some(mut c) = self.current.take() {
-            c.batches = None;
+            c.writer.close();
             self.closing.push(c);
         }
     }
