@@ -43,9 +43,34 @@ pub fn mat_from_rows<R: AsRef<[f64]>>(
     Ok(Mat::from_fn(nrows, ncols, |i, j| rows[i].as_ref()[j]))
 }
 
-/// Returns an error naming the first non-finite entry of `m`.
+/// Whether every entry of `v` is finite: x - x is +0 for a finite x and NaN for an infinite or
+/// NaN one, so the sums (four of them, which the compiler vectorises) are 0 exactly when all
+/// are finite. No sum can overflow: every term is 0 or NaN.
+fn all_finite(v: &[f64]) -> bool {
+    let mut acc = [0.0_f64; 4];
+    let chunks = v.chunks_exact(4);
+    let mut tail = 0.0;
+    for x in chunks.remainder() {
+        tail += x - x;
+    }
+    for c in chunks {
+        for k in 0..4 {
+            acc[k] += c[k] - c[k];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail == 0.0
+}
+
+/// Returns an error naming the first non-finite entry of `m` (column by column).
 pub(crate) fn check_finite(name: &'static str, m: MatRef<'_, f64>) -> Result<(), CoreError> {
     for j in 0..m.ncols() {
+        // A contiguous column (the usual case: every job checks its reference) is checked
+        // without a branch per entry; the loop below then only runs to name the entry.
+        if let Some(col) = m.col(j).try_as_col_major() {
+            if all_finite(col.as_slice()) {
+                continue;
+            }
+        }
         for i in 0..m.nrows() {
             let v = m[(i, j)];
             if !v.is_finite() {
@@ -474,4 +499,56 @@ pub fn samples_for_horizon(horizon: f64, dt: f64) -> Result<usize, CoreError> {
         return Err(CoreError::HorizonNotMultiple { horizon, dt, ratio });
     }
     Ok(steps as usize + 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The first non-finite entry column by column, by the plain definition.
+    fn first_non_finite(m: MatRef<'_, f64>) -> Option<(usize, usize, f64)> {
+        (0..m.ncols())
+            .flat_map(|j| (0..m.nrows()).map(move |i| (i, j)))
+            .map(|(i, j)| (i, j, m[(i, j)]))
+            .find(|(_, _, v)| !v.is_finite())
+    }
+
+    fn entry() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            8 => -1e300..1e300_f64,
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+            1 => Just(f64::NAN),
+            1 => Just(-0.0),
+            1 => Just(f64::MAX),
+        ]
+    }
+
+    proptest! {
+        /// `check_finite` names the first non-finite entry (or none), in contiguous columns
+        /// (the vectorised check) and in a transposed view (strided columns, the plain loop).
+        #[test]
+        fn check_finite_names_the_first_non_finite_entry(
+            rows in 0usize..11,
+            cols in 0usize..4,
+            values in prop::collection::vec(entry(), 44),
+        ) {
+            let m = Mat::from_fn(rows, cols, |i, j| values[i * 4 + j]);
+            for view in [m.as_ref(), m.as_ref().transpose()] {
+                let got = check_finite("M", view);
+                match first_non_finite(view) {
+                    None => prop_assert!(got.is_ok(), "{got:?}"),
+                    Some((i, j, v)) => match got {
+                        Err(CoreError::NonFinite { matrix, row, col, value }) => {
+                            prop_assert_eq!(matrix, "M");
+                            prop_assert_eq!((row, col), (i, j));
+                            prop_assert_eq!(value.to_bits(), v.to_bits());
+                        }
+                        other => prop_assert!(false, "expected entry ({i}, {j}): {other:?}"),
+                    },
+                }
+            }
+        }
+    }
 }
