@@ -43,19 +43,19 @@ pub fn mat_from_rows<R: AsRef<[f64]>>(
     Ok(Mat::from_fn(nrows, ncols, |i, j| rows[i].as_ref()[j]))
 }
 
-/// Whether every entry of `v` is finite: x - x is +0 for a finite x and NaN for an infinite or
-/// NaN one, so the sums (four of them, which the compiler vectorises) are 0 exactly when all
-/// are finite. No sum can overflow: every term is 0 or NaN.
+/// Whether every entry of `v` is finite: 0 x is a zero for a finite x and NaN for an infinite or
+/// NaN one, so the sums (four of them, which the compiler vectorises) are zero exactly when all
+/// are finite. No sum can overflow: every term is a zero or NaN.
 fn all_finite(v: &[f64]) -> bool {
     let mut acc = [0.0_f64; 4];
     let chunks = v.chunks_exact(4);
     let mut tail = 0.0;
     for x in chunks.remainder() {
-        tail += x - x;
+        tail += x * 0.0;
     }
     for c in chunks {
         for k in 0..4 {
-            acc[k] += c[k] - c[k];
+            acc[k] += c[k] * 0.0;
         }
     }
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail == 0.0
