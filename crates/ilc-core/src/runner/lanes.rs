@@ -276,7 +276,7 @@ struct LaneNorms<'a, const W: usize> {
 
 impl<const W: usize> LaneNorms<'_, W> {
     /// The lane's sums over all samples, or over the controllable ones (the same for lam = 0).
-    #[inline]
+    #[inline(always)]
     fn sums(&mut self, controllable: bool) -> LaneSums {
         let controllable = controllable && self.lam > 0;
         let slot = if controllable {
@@ -305,7 +305,9 @@ impl<const W: usize> LaneNorms<'_, W> {
 }
 
 impl<const W: usize> TrialNorms for LaneNorms<'_, W> {
-    #[inline]
+    // Inlined into the bookkeeping, where `part` is a constant at every call and the norm one of
+    // the job's few: a call each cost about 50 instructions, three per lane and trial.
+    #[inline(always)]
     fn eval(&mut self, norm: Norm, part: Samples) -> f64 {
         let sup = matches!(norm, Norm::Sup) || matches!(norm, Norm::Lp(p) if p.is_infinite());
         if part == Samples::Uncontrollable {
