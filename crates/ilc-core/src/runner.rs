@@ -902,7 +902,8 @@ impl JobState {
                 continue;
             }
             let den = hist.1.max(hist.2);
-            let floor = floor_factor * hist.3.max(v);
+            let largest = hist.3.max(v);
+            let floor = floor_factor * largest;
             if v > floor || den > floor || !v.is_finite() {
                 let ratio = v / den;
                 if check.max_ratio.is_nan() || ratio > check.max_ratio {
@@ -916,8 +917,11 @@ impl JobState {
                     check.violations_paper += 1;
                 }
             }
-            let seen = if v.is_finite() { hist.3.max(v) } else { hist.3 };
-            *hist = (hist.0, hist.2, v, seen);
+            hist.1 = hist.2;
+            hist.2 = v;
+            if v.is_finite() {
+                hist.3 = largest;
+            }
         }
         // Stop rules: divergence, tolerance, trial budget.
         let sup = match st.sup_idx {
