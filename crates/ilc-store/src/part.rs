@@ -422,24 +422,18 @@ impl SplitGroup {
         let n = schema.fields().len();
         // A flat schema has one leaf per field: its fields split at a leaf. Otherwise (never
         // for the results tables) the whole row group is encoded here.
-        let half = if writers.len() == n && n >= 2 {
-            n / 2
-        } else {
-            n
-        };
-        let later = writers.split_off(if half == n { writers.len() } else { half });
+        let split = writers.len() == n && n >= 2;
+        let half = if split { n / 2 } else { n };
+        let later = split.then(|| FieldWriters {
+            fields: half..n,
+            writers: writers.split_off(half),
+        });
         let own = FieldWriters {
             fields: 0..half,
             writers,
         };
-        let helper = (half < n)
-            .then(|| {
-                let fields = FieldWriters {
-                    fields: half..n,
-                    writers: later,
-                };
-                start_helper(fields, schema.clone(), path, table)
-            })
+        let helper = later
+            .map(|fields| start_helper(fields, schema.clone(), path, table))
             .transpose()?;
         Ok(SplitGroup { own, helper })
     }
