@@ -21,6 +21,7 @@ use crate::operator::Operator;
 use crate::rng::Gaussian;
 use faer::{Mat, MatRef, Par};
 
+mod lane_book;
 mod lanes;
 
 /// Random perturbations of a job (all zero: deterministic).
@@ -504,8 +505,13 @@ pub fn validate_job(op: &Operator, job: &JobInput<'_>) -> Result<(), CoreError> 
 struct JobState {
     gauss: Gaussian,
     outcome: JobOutcome,
-    /// For each ratio check: (index into recorded norms, ||e_{k-1}||, ||e_k||, max seen).
-    ratio_hist: Vec<(usize, f64, f64, f64)>,
+    /// For each ratio check: the index of its norm among the recorded norms.
+    ratio_idx: Vec<usize>,
+    /// For each ratio check: its running state (written into `outcome.ratio_checks` by
+    /// [`Self::finish`]).
+    ratios: Vec<RatioLanes<1>>,
+    /// The bounds the ratio checks compare with.
+    ratio_bounds: RatioBounds<1>,
     /// Row-major r x m gains [Ld1, K1, Kd / dt (PD only)], flattened once per job.
     gains: Vec<f64>,
     /// Recorded norm that equals the sup norm / the tolerance norm, if any (reused, not recomputed).
@@ -884,77 +890,34 @@ impl JobState {
             out.bound_check_applicable = false;
         }
         // Theorem check on the controllable samples.
-        let b = &out.bounds;
-        let (rb, rbp) = (b.rho_bar, b.rho_bar_paper);
-        let (ok, okp) = (
-            b.rho_minus > 0.0 && rb < 1.0,
-            b.rho_minus_paper > 0.0 && rbp < 1.0,
-        );
-        for (check, hist) in out.ratio_checks.iter_mut().zip(st.ratio_hist.iter_mut()) {
+        let checks = out.ratio_checks.iter().zip(&st.ratio_idx);
+        for ((check, &k), ratio) in checks.zip(st.ratios.iter_mut()) {
             let v = if lam == 0 {
-                now[hist.0]
+                now[k]
             } else {
                 norms.eval(check.norm, Samples::Controllable)
             };
-            if trial == 1 {
-                // ||e_0|| := ||e_1|| (for e_0 = 0 the max is ||e_1|| as well).
-                *hist = (hist.0, v, v, v);
-                continue;
-            }
-            let den = hist.1.max(hist.2);
-            let largest = hist.3.max(v);
-            let floor = floor_factor * largest;
-            if v > floor || den > floor || !v.is_finite() {
-                let ratio = v / den;
-                if check.max_ratio.is_nan() || ratio > check.max_ratio {
-                    check.max_ratio = ratio;
-                }
-                check.checked += 1;
-                if ok && (v.is_nan() || v > rb * den * (1.0 + 1e-9) + floor) {
-                    check.violations += 1;
-                }
-                if okp && (v.is_nan() || v > rbp * den * (1.0 + 1e-9) + floor) {
-                    check.violations_paper += 1;
-                }
-            }
-            hist.1 = hist.2;
-            hist.2 = v;
-            if v.is_finite() {
-                hist.3 = largest;
-            }
+            ratio.step(&[v], trial, floor_factor, &st.ratio_bounds);
         }
-        // Stop rules: divergence, tolerance, trial budget.
         let sup = match st.sup_idx {
             Some(k) => now[k],
             None => norms.eval(Norm::Sup, Samples::All),
         };
-        let mut stop = None;
-        if !sup.is_finite() || !u_finite {
-            stop = Some(Termination::DivergedNonFinite { trial });
-        } else if sup > s.divergence_threshold {
-            stop = Some(Termination::DivergedThreshold { trial });
-        } else {
-            let tol_value = match st.tol_idx {
-                Some(k) => now[k],
-                None => norms.eval(s.tolerance_norm, Samples::All),
-            };
-            if tol_value <= s.tolerance && out.trials_to_tol.is_none() {
-                out.trials_to_tol = Some(trial);
-                out.converged = true;
-                if s.stop_at_tolerance {
-                    stop = Some(Termination::ToleranceReached { trial });
-                }
-            }
-        }
-        if stop.is_none() && trial >= s.max_trials {
-            stop = Some(Termination::MaxTrials);
-        }
+        let tol_value = || match st.tol_idx {
+            Some(k) => now[k],
+            None => norms.eval(s.tolerance_norm, Samples::All),
+        };
+        let stop = stop_rule(s, trial, sup, u_finite, tol_value, &mut out.trials_to_tol);
+        out.converged = out.trials_to_tol.is_some();
         stop
     }
 
     /// Ends the job after `trial` with termination `t`.
     pub(crate) fn finish(&mut self, t: Termination, trial: usize) {
         let out = &mut self.outcome;
+        for (check, ratio) in out.ratio_checks.iter_mut().zip(&self.ratios) {
+            ratio.write(0, check);
+        }
         // The theorem check's totals over its norms (each check's own counts are per trial).
         out.max_ratio = out
             .ratio_checks
@@ -974,6 +937,162 @@ impl JobState {
         // Trials after this one never run: drop their (preallocated) signal buffers.
         out.signals.retain(|sig| sig.trial <= trial);
     }
+}
+
+/// The bounds of Theorem 1 that the ratio checks of `W` jobs (lanes) compare with: whether each
+/// applies (rho_minus > 0 and rho_bar < 1), and rho_bar, re-derived and as printed.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RatioBounds<const W: usize> {
+    ok: [bool; W],
+    rho_bar: [f64; W],
+    ok_paper: [bool; W],
+    rho_bar_paper: [f64; W],
+}
+
+impl<const W: usize> RatioBounds<W> {
+    /// No bound applies in any lane.
+    pub(crate) fn none() -> Self {
+        Self {
+            ok: [false; W],
+            rho_bar: [f64::NAN; W],
+            ok_paper: [false; W],
+            rho_bar_paper: [f64::NAN; W],
+        }
+    }
+
+    /// Lane `l` compares with the job's bounds `b`.
+    pub(crate) fn set(&mut self, l: usize, b: &Bounds) {
+        self.ok[l] = b.rho_minus > 0.0 && b.rho_bar < 1.0;
+        self.rho_bar[l] = b.rho_bar;
+        self.ok_paper[l] = b.rho_minus_paper > 0.0 && b.rho_bar_paper < 1.0;
+        self.rho_bar_paper[l] = b.rho_bar_paper;
+    }
+}
+
+/// The running state of one [`RatioCheck`] of `W` jobs (lanes), a field per array: ||e_{k-1}||,
+/// ||e_k||, the largest finite norm so far and the check's counts. One implementation of the
+/// check for both paths: the job-major path keeps one lane per job, the lane path one per
+/// block of jobs, where the lane loop has no branch and vectorises.
+#[derive(Debug, Clone)]
+pub(crate) struct RatioLanes<const W: usize> {
+    prev: [f64; W],
+    cur: [f64; W],
+    largest: [f64; W],
+    max_ratio: [f64; W],
+    checked: [usize; W],
+    violations: [usize; W],
+    violations_paper: [usize; W],
+}
+
+impl<const W: usize> RatioLanes<W> {
+    /// Before trial 1.
+    pub(crate) fn new() -> Self {
+        Self {
+            prev: [f64::NAN; W],
+            cur: [f64::NAN; W],
+            largest: [0.0; W],
+            max_ratio: [f64::NAN; W],
+            checked: [0; W],
+            violations: [0; W],
+            violations_paper: [0; W],
+        }
+    }
+
+    /// Takes trial `trial`'s norms `v` of every lane (see [`RatioCheck`] for the check).
+    #[inline(always)]
+    pub(crate) fn step(
+        &mut self,
+        v: &[f64; W],
+        trial: usize,
+        floor_factor: f64,
+        b: &RatioBounds<W>,
+    ) {
+        if trial == 1 {
+            // ||e_0|| := ||e_1|| (for e_0 = 0 the max is ||e_1|| as well).
+            self.prev = *v;
+            self.cur = *v;
+            self.largest = *v;
+            return;
+        }
+        // Without branches (selects and masks), so the lane loop vectorises; the same values
+        // as testing each condition in turn.
+        for l in 0..W {
+            let v = v[l];
+            let den = self.prev[l].max(self.cur[l]);
+            let largest = self.largest[l].max(v);
+            let floor = floor_factor * largest;
+            let checked = (v > floor) | (den > floor) | !v.is_finite();
+            let ratio = v / den;
+            let max = self.max_ratio[l];
+            let higher = max.is_nan() | (ratio > max);
+            self.max_ratio[l] = if checked & higher { ratio } else { max };
+            self.checked[l] += usize::from(checked);
+            let nan = v.is_nan();
+            let above = |ok: bool, rho_bar: f64| {
+                checked & ok & (nan | (v > rho_bar * den * (1.0 + 1e-9) + floor))
+            };
+            self.violations[l] += usize::from(above(b.ok[l], b.rho_bar[l]));
+            self.violations_paper[l] += usize::from(above(b.ok_paper[l], b.rho_bar_paper[l]));
+            self.prev[l] = self.cur[l];
+            self.cur[l] = v;
+            self.largest[l] = if v.is_finite() {
+                largest
+            } else {
+                self.largest[l]
+            };
+        }
+    }
+
+    /// Lane `l`'s state, as one job's.
+    pub(crate) fn lane(&self, l: usize) -> RatioLanes<1> {
+        RatioLanes {
+            prev: [self.prev[l]],
+            cur: [self.cur[l]],
+            largest: [self.largest[l]],
+            max_ratio: [self.max_ratio[l]],
+            checked: [self.checked[l]],
+            violations: [self.violations[l]],
+            violations_paper: [self.violations_paper[l]],
+        }
+    }
+
+    /// Lane `l`'s results into its job's `check`.
+    fn write(&self, l: usize, check: &mut RatioCheck) {
+        check.max_ratio = self.max_ratio[l];
+        check.checked = self.checked[l];
+        check.violations = self.violations[l];
+        check.violations_paper = self.violations_paper[l];
+    }
+}
+
+/// The stop rules after trial `trial` of a job, in order: a non-finite error (`sup`, its sup norm)
+/// or input, a sup norm above the divergence threshold, the tolerance (`tol_value`, read only if
+/// neither stopped it; the first trial within it goes into `trials_to_tol`, a stop only with
+/// `stop_at_tolerance`), the trial budget. The one place they are written (both paths).
+#[inline(always)]
+pub(crate) fn stop_rule(
+    s: &RunSettings,
+    trial: usize,
+    sup: f64,
+    u_finite: bool,
+    tol_value: impl FnOnce() -> f64,
+    trials_to_tol: &mut Option<usize>,
+) -> Option<Termination> {
+    let mut stop = None;
+    if !sup.is_finite() || !u_finite {
+        stop = Some(Termination::DivergedNonFinite { trial });
+    } else if sup > s.divergence_threshold {
+        stop = Some(Termination::DivergedThreshold { trial });
+    } else if tol_value() <= s.tolerance && trials_to_tol.is_none() {
+        *trials_to_tol = Some(trial);
+        if s.stop_at_tolerance {
+            stop = Some(Termination::ToleranceReached { trial });
+        }
+    }
+    if stop.is_none() && trial >= s.max_trials {
+        stop = Some(Termination::MaxTrials);
+    }
+    stop
 }
 
 /// Defines `fn $entry(args..)`, which runs the `#[inline(always)]` function `$body` compiled
@@ -1161,13 +1280,16 @@ fn new_state(op: &Operator, job: &JobInput<'_>, kernel: &'static str) -> JobStat
             violations_paper: 0,
         })
         .collect();
-    let ratio_hist = s
+    let ratio_idx: Vec<usize> = s
         .recorded_norms
         .iter()
         .enumerate()
         .filter(|(_, nm)| nm.is_lebesgue())
-        .map(|(i, _)| (i, f64::NAN, f64::NAN, 0.0))
+        .map(|(i, _)| i)
         .collect();
+    let ratios = vec![RatioLanes::new(); ratio_idx.len()];
+    let mut ratio_bounds = RatioBounds::none();
+    ratio_bounds.set(0, &outcome.bounds);
     let mut trials: Vec<usize> = s.record_signals_trials.clone();
     trials.sort_unstable();
     trials.dedup();
@@ -1205,7 +1327,9 @@ fn new_state(op: &Operator, job: &JobInput<'_>, kernel: &'static str) -> JobStat
     JobState {
         gauss: Gaussian::new(job.seed),
         outcome,
-        ratio_hist,
+        ratio_idx,
+        ratios,
+        ratio_bounds,
         gains,
         sup_idx,
         tol_idx,

@@ -644,6 +644,11 @@ fn lane_path_equals_job_major(seed: u64) -> usize {
         settings.tolerance = 0.05 * rng.uniform(0.0, 1.0);
         settings.divergence_threshold = 10.0;
     }
+    // Every fifth case gives the odd jobs settings of their own (another tolerance): blocks
+    // whose jobs differ in settings are booked job by job.
+    let mut other = settings.clone();
+    other.tolerance *= 0.5;
+    let mixed = seed % 5 == 4;
     let x0s: Vec<Vec<f64>> = (0..n_jobs)
         .map(|j| case.x0.iter().map(|x| x * (0.3 * j as f64 - 1.0)).collect())
         .collect();
@@ -653,7 +658,11 @@ fn lane_path_equals_job_major(seed: u64) -> usize {
             initial_input: (j % 3 != 0).then(|| case.initial_input.as_ref()),
             x0: (j % 4 != 1).then(|| &x0s[j][..]),
             law: &laws[j],
-            settings: &settings,
+            settings: if mixed && j % 2 == 1 {
+                &other
+            } else {
+                &settings
+            },
             seed: j as u64,
         })
         .collect();

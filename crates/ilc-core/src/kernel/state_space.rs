@@ -400,7 +400,7 @@ isa_dispatch!(
 
 mod lane_trial;
 
-pub(crate) use lane_trial::{LaneBlock, LaneLaw, LaneSums};
+pub(crate) use lane_trial::{BlockSums, LaneBlock, LaneLaw, LaneSums};
 
 /// The state-space lane kernel (see the module docs). Holds the plant's matrices flattened
 /// row-major and lane workspaces; allocation-free after the first call for a horizon.

@@ -12,6 +12,7 @@
 //! Each block runs its own trial loop to the end; a job that stops has its lane zeroed (it then
 //! computes zeros, never denormals or NaNs), and the block ends when all its jobs have stopped.
 
+use super::lane_book::LaneBook;
 use super::{new_state, reference_term, JobInput, JobOutcome, JobState, Samples, TrialNorms};
 use crate::kernel::{
     LaneBlock, LaneLaw, LaneSums, StateSpaceLanes, LANES, NARROW_LANES, TAIL_LANES,
@@ -192,9 +193,15 @@ impl Driver<'_> {
             for (row, &v) in blk.r.iter_mut().zip(&self.term) {
                 row[l] = v;
             }
-            for i in 0..n {
-                for k in 0..r {
-                    blk.u[i * r + k][l] = job.initial_input.map_or(0.0, |u1| u1[(i, k)]);
+            // The initial input, tested once per job rather than once per sample.
+            match job.initial_input {
+                None => blk.u[..n * r].iter_mut().for_each(|row| row[l] = 0.0),
+                Some(u1) => {
+                    for i in 0..n {
+                        for k in 0..r {
+                            blk.u[i * r + k][l] = u1[(i, k)];
+                        }
+                    }
                 }
             }
             let g = &st.gains;
@@ -209,6 +216,13 @@ impl Driver<'_> {
         live[..jobs.len()].fill(true);
         // Lanes whose job stopped this trial: zeroed only if the block runs on.
         let mut stopped = [false; W];
+        // Jobs with the same settings (the usual block) are booked lane-major, together.
+        let shared = jobs
+            .first()
+            .map(|j| j.settings)
+            .filter(|s| (jobs.iter()).all(|j| std::ptr::eq(j.settings, *s) || j.settings == *s));
+        let mut book = shared.map(|s| LaneBook::<W>::new(s, states, lam, n, dt));
+        let (mut u_finite, mut stops) = ([false; W], std::array::from_fn(|_| None));
         let mut trial = 1;
         loop {
             for l in 0..jobs.len() {
@@ -219,22 +233,32 @@ impl Driver<'_> {
                 if let Some(sig) = st.outcome.signals.iter_mut().find(|t| t.trial == trial) {
                     sig.fill(job.reference, |row| blk.e_new[row][l], |row| blk.u[row][l]);
                 }
-                let u_finite = blk.inputs_finite(l);
-                let mut norms = LaneNorms {
-                    blk: &*blk,
-                    lane: l,
-                    lam,
-                    dt,
-                    amax: &mut self.amax,
-                    have_amax: false,
-                    all: None,
-                    ctrl: None,
-                };
-                if let Some(t) = st.record_trial(job.settings, trial, lam, n, &mut norms, u_finite)
-                {
-                    st.finish(t, trial);
-                    live[l] = false;
-                    stopped[l] = true;
+                u_finite[l] = blk.inputs_finite(l);
+                if book.is_none() {
+                    let mut norms = LaneNorms::new(blk, l, lam, dt, &mut self.amax);
+                    stops[l] =
+                        st.record_trial(job.settings, trial, lam, n, &mut norms, u_finite[l]);
+                }
+            }
+            let any_stop = match &mut book {
+                Some(b) => b.record(
+                    blk,
+                    trial,
+                    &live,
+                    &u_finite,
+                    &mut self.amax,
+                    states,
+                    &mut stops,
+                ),
+                None => stops.iter().any(Option::is_some),
+            };
+            if any_stop {
+                for (l, st) in states.iter_mut().enumerate() {
+                    if let Some(t) = stops[l].take() {
+                        st.finish(t, trial);
+                        live[l] = false;
+                        stopped[l] = true;
+                    }
                 }
             }
             if !live.contains(&true) {
@@ -261,7 +285,7 @@ impl Driver<'_> {
 /// [`TrialNorms`] of one lane of a block: L1, L2 and sup from the pass's sums (as
 /// [`Norm::eval_maxima`] forms them), every other norm and the rare rescaled sums from the
 /// lane's per-sample maxima.
-struct LaneNorms<'a, const W: usize> {
+pub(super) struct LaneNorms<'a, const W: usize> {
     blk: &'a LaneBlock<W>,
     lane: usize,
     lam: usize,
@@ -274,7 +298,27 @@ struct LaneNorms<'a, const W: usize> {
     ctrl: Option<LaneSums>,
 }
 
-impl<const W: usize> LaneNorms<'_, W> {
+impl<'a, const W: usize> LaneNorms<'a, W> {
+    /// Lane `lane`'s norms of the trial just computed in `blk` (`amax`: N samples of scratch).
+    pub(super) fn new(
+        blk: &'a LaneBlock<W>,
+        lane: usize,
+        lam: usize,
+        dt: f64,
+        amax: &'a mut [f64],
+    ) -> Self {
+        Self {
+            blk,
+            lane,
+            lam,
+            dt,
+            amax,
+            have_amax: false,
+            all: None,
+            ctrl: None,
+        }
+    }
+
     /// The lane's sums over all samples, or over the controllable ones (the same for lam = 0).
     #[inline(always)]
     fn sums(&mut self, controllable: bool) -> LaneSums {

@@ -223,6 +223,17 @@ pub(crate) struct LaneSums {
     pub(crate) sup: f64,
 }
 
+/// [`LaneSums`] of every lane of a block, a field per array.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BlockSums<const W: usize> {
+    /// The direct L1 sums.
+    pub(crate) l1: [f64; W],
+    /// The direct sums of squares.
+    pub(crate) l2: [f64; W],
+    /// The largest per-sample maxima, NaN where one was NaN.
+    pub(crate) sup: [f64; W],
+}
+
 /// Lane-major buffers of one block of `W` jobs (a row per sample and channel, a column per
 /// lane) and the per-lane gains. Lanes without a job hold zeros and compute zeros.
 #[derive(Debug, Clone)]
@@ -319,6 +330,39 @@ impl<const W: usize> LaneBlock<W> {
             l2,
             sup: if l1.is_nan() { f64::NAN } else { max[l] },
         }
+    }
+
+    /// [`Self::sums`] of every lane at once (the lane path's bookkeeping of a whole block).
+    pub(crate) fn block_sums(&self, controllable: bool, lam: usize) -> BlockSums<W> {
+        let a = &self.acc;
+        let (l1, l2, max) = if controllable && lam > 0 {
+            (&a.ctrl_l1, &a.ctrl_l2, &a.ctrl_max)
+        } else {
+            (&a.l1, &a.l2, &a.max)
+        };
+        let mut out = BlockSums {
+            l1: [0.0; W],
+            l2: [0.0; W],
+            sup: [0.0; W],
+        };
+        for l in 0..W {
+            out.l1[l] = (l1[0][l] + l1[1][l]) + (l1[2][l] + l1[3][l]);
+            out.l2[l] = (l2[0][l] + l2[1][l]) + (l2[2][l] + l2[3][l]);
+            out.sup[l] = if out.l1[l].is_nan() { f64::NAN } else { max[l] };
+        }
+        out
+    }
+
+    /// [`Self::uncontrollable_sup`] of every lane at once.
+    pub(crate) fn uncontrollable_sups(&self) -> [f64; W] {
+        let mut out = [0.0; W];
+        for (o, (s, m)) in out
+            .iter_mut()
+            .zip(self.acc.unc_sum.iter().zip(&self.acc.unc_max))
+        {
+            *o = if s.is_nan() { f64::NAN } else { *m };
+        }
+        out
     }
 
     /// Lane `l`'s sup over the first lam samples of the trial just computed (0 for lam = 0).
