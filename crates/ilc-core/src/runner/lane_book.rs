@@ -1,14 +1,16 @@
 //! The lane path's per-trial bookkeeping of a whole block of jobs that share their settings.
 //!
-//! [`JobState::record_trial`] takes one job's trial at a time: about 450 instructions per job and
-//! trial on bench-e3, a chain of a square root, three divisions and their comparisons that the
-//! CPU could not overlap from one job to the next. Here the block's trial is taken norm by norm
-//! across its lanes: the norms from the pass's sums for all lanes at once, each ratio check's step
-//! for all lanes at once ([`RatioLanes::step`], the code the job-major path runs with one lane),
-//! then per lane only the curves and the stop rules ([`stop_rule`], shared as well). What a lane
-//! cannot take from the sums (NaN or underflowing sums, norms other than L1, L2 and sup) it takes
-//! from [`LaneNorms::eval`], the job-by-job evaluation. Outcomes are the job-by-job ones bit for
-//! bit (`tests/kernels.rs` compares every field).
+//! [`JobState::record_trial`] takes one job's trial at a time: its norms, curves, best norms,
+//! ratio checks (a square root and three divisions per job on bench-e3, each feeding a
+//! comparison) and stop rules, one job after the other. Here a block's trial is taken norm by
+//! norm across its lanes: the norms from the pass's sums for all lanes at once, each ratio
+//! check's step for all lanes at once ([`RatioLanes::step`], the code the job-major path runs
+//! with one lane), the stop rules ([`stop_rule`], shared as well) lane by lane only in a trial
+//! where one of them may act, and per lane only the curves. Compiled for AVX2 where the CPU has
+//! it, the lane loops take four lanes an instruction. What a lane cannot take from the sums (NaN
+//! or underflowing sums, norms other than L1, L2 and sup) it takes from [`LaneNorms::eval`], the
+//! job-by-job evaluation. Outcomes are the job-by-job ones bit for bit (`tests/kernels.rs`
+//! compares every field).
 
 use super::lanes::LaneNorms;
 use super::TrialNorms;
