@@ -5,9 +5,10 @@
 //! kernel transposes into lanes and back, and then forms the learning input, the next input and
 //! every norm job by job. Here a block of jobs is filled once (reference term, initial input,
 //! gains), every trial is one fused pass of the kernel ([`StateSpaceLanes::lane_next`]) and the
-//! per-job bookkeeping ([`JobState::record_trial`]) reads the pass's norm sums. The arithmetic
-//! is the job-major path's operation for operation, so outcomes are bit-identical to it
-//! (`tests/kernels.rs` checks every number of every outcome).
+//! bookkeeping reads the pass's norm sums: the whole block's at once ([`LaneBook`]) when its jobs
+//! share their settings, as they do unless a batch mixes run blocks, otherwise job by job
+//! ([`JobState::record_trial`]). The arithmetic is the job-major path's operation for operation,
+//! so outcomes are bit-identical to it (`tests/kernels.rs` checks every number of every outcome).
 //!
 //! Each block runs its own trial loop to the end; a job that stops has its lane zeroed (it then
 //! computes zeros, never denormals or NaNs), and the block ends when all its jobs have stopped.
