@@ -18,7 +18,9 @@ mod state_space;
 
 pub use cost::{choose_kernel, state_space_flops, KernelCost, DENSE_MEMORY_LIMIT};
 pub use fft::{FftConvolution, DIRECT_BELOW};
-pub(crate) use state_space::{BlockSums, LaneBlock, LaneLaw, LaneSums, NARROW_LANES};
+pub(crate) use state_space::{
+    isa_dispatch, lane_path_compiled, BlockSums, Isa, LaneBlock, LaneLaw, LaneSums, NARROW_LANES,
+};
 pub use state_space::{StateSpaceLanes, LANES, TAIL_LANES};
 
 use crate::operator::Operator;

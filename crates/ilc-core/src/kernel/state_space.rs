@@ -189,7 +189,7 @@ impl Coefficients {
 /// every path, and Rust never contracts a separate `a + b * c`), so every path gives
 /// bit-identical results.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Isa {
+pub(crate) enum Isa {
     Baseline,
     #[cfg(target_arch = "x86_64")]
     Avx2,
@@ -342,16 +342,16 @@ fn block_body<const W: usize>(
 /// condition is a constant, so the others are never instantiated); the rest run the baseline
 /// path, which gives the same bits.
 macro_rules! isa_dispatch {
-    ($(#[$doc:meta])* fn $entry:ident => $body:ident $(<$per:ty>)? ($($arg:ident: $ty:ty),* $(,)?) $(if $compiled:path)?) => {
+    ($(#[$doc:meta])* fn $entry:ident => $body:ident $(<$per:ty>)? ($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:tt)? $(if $compiled:path)?) => {
         $(#[$doc])*
-        fn $entry<const W: usize>(isa: Isa, $($arg: $ty),*) {
+        fn $entry<const W: usize>(isa: Isa, $($arg: $ty),*) $(-> $ret)? {
             /// `$body` compiled with AVX2 and FMA.
             ///
             /// # Safety
             /// The CPU must support both (checked by [`Isa::detect`]).
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx2<const W: usize>($($arg: $ty),*) {
+            unsafe fn avx2<const W: usize>($($arg: $ty),*) $(-> $ret)? {
                 $body::<W $(, { <$per as PerIsa>::AVX2 })?>($($arg),*)
             }
             /// `$body` compiled with AVX-512F and FMA.
@@ -360,7 +360,7 @@ macro_rules! isa_dispatch {
             /// As for `avx2`.
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,fma")]
-            unsafe fn avx512<const W: usize>($($arg: $ty),*) {
+            unsafe fn avx512<const W: usize>($($arg: $ty),*) $(-> $ret)? {
                 $body::<W $(, { <$per as PerIsa>::AVX512 })?>($($arg),*)
             }
             match isa {
@@ -385,6 +385,8 @@ macro_rules! isa_dispatch {
         const { $compiled($isa, $w) }
     };
 }
+/// For the runner's lane-path bookkeeping, compiled and chosen the same way.
+pub(crate) use isa_dispatch;
 
 isa_dispatch!(
     /// [`block_body`] on the widest instruction set the CPU has.
@@ -400,7 +402,7 @@ isa_dispatch!(
 
 mod lane_trial;
 
-pub(crate) use lane_trial::{BlockSums, LaneBlock, LaneLaw, LaneSums};
+pub(crate) use lane_trial::{lane_path_compiled, BlockSums, LaneBlock, LaneLaw, LaneSums};
 
 /// The state-space lane kernel (see the module docs). Holds the plant's matrices flattened
 /// row-major and lane workspaces; allocation-free after the first call for a horizon.
@@ -770,6 +772,12 @@ impl StateSpaceLanes {
     /// [`NARROW_LANES`]).
     pub(crate) fn runner_lanes(&self) -> usize {
         self.isa.select::<RunnerLanes>()
+    }
+
+    /// The instruction set this kernel runs on (detected once, when it was made), for code that
+    /// runs beside it in the same vector paths (the runner's lane-path bookkeeping).
+    pub(crate) fn isa(&self) -> Isa {
+        self.isa
     }
 
     /// A kernel for `op`'s plant and K2 (reads only the plant, K2 and (I + D K2)^-1: no lifted matrix).

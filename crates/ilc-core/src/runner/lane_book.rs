@@ -6,8 +6,9 @@
 //! norm across its lanes: the norms from the pass's sums for all lanes at once, each ratio
 //! check's step for all lanes at once ([`RatioLanes::step`], the code the job-major path runs
 //! with one lane), the stop rules ([`stop_rule`], shared as well) lane by lane only in a trial
-//! where one of them may act, and per lane only the curves. Compiled for AVX2 where the CPU has
-//! it, the lane loops take four lanes an instruction. What a lane cannot take from the sums (NaN
+//! where one of them may act, and per lane only the curves. Compiled for the lane kernel's
+//! instruction set (its `isa_dispatch!`), the lane loops take four (AVX2) or eight (AVX-512)
+//! lanes an instruction. What a lane cannot take from the sums (NaN
 //! or underflowing sums, norms other than L1, L2 and sup) it takes from [`LaneNorms::eval`], the
 //! job-by-job evaluation. Outcomes are the job-by-job ones bit for bit (`tests/kernels.rs`
 //! compares every field).
@@ -15,7 +16,7 @@
 use super::lanes::LaneNorms;
 use super::TrialNorms;
 use super::{stop_rule, JobState, RatioBounds, RatioLanes, RunSettings, Samples, Termination};
-use crate::kernel::{BlockSums, LaneBlock};
+use crate::kernel::{isa_dispatch, lane_path_compiled, BlockSums, Isa, LaneBlock};
 use crate::norm::{lp_root, Norm, LP_DIRECT_FLOOR};
 
 /// How a norm's value comes out of a block's sums.
@@ -44,6 +45,8 @@ impl FromSums {
 /// [`JobState`]s when they stop.
 pub(super) struct LaneBook<'s, const W: usize> {
     s: &'s RunSettings,
+    /// The instruction set the book runs on (the lane kernel's).
+    isa: Isa,
     lam: usize,
     dt: f64,
     floor_factor: f64,
@@ -68,9 +71,10 @@ pub(super) struct LaneBook<'s, const W: usize> {
 
 impl<'s, const W: usize> LaneBook<'s, W> {
     /// The book of `states` (lane l = `states[l]`; at most `W`, all before trial 1), whose jobs
-    /// all run with settings `s`.
+    /// all run with settings `s`, on the lane kernel's instruction set `isa`.
     pub(super) fn new(
         s: &'s RunSettings,
+        isa: Isa,
         states: &[JobState],
         lam: usize,
         n: usize,
@@ -91,6 +95,7 @@ impl<'s, const W: usize> LaneBook<'s, W> {
         });
         Self {
             s,
+            isa,
             lam,
             dt,
             floor_factor: 8.0 * n as f64 * f64::EPSILON,
@@ -114,177 +119,17 @@ impl<'s, const W: usize> LaneBook<'s, W> {
         }
     }
 
-    /// Records trial `trial` of the block's `live` lanes (as [`JobState::record_trial`] does
-    /// for each) and applies the stop rules: `stops[l]` is why lane l's job stops, if it does
-    /// (its state is then written into `states[l]`; the caller ends it). Returns whether a job
-    /// stopped.
-    #[allow(clippy::too_many_arguments)]
+    /// Records trial `t` of the block (as [`JobState::record_trial`] does for each live job) and
+    /// applies the stop rules: `stops[l]` is why lane l's job stops, if it does (its state is
+    /// then written into `states[l]`; the caller ends it). Returns whether a job stopped.
     pub(super) fn record(
         &mut self,
-        blk: &LaneBlock<W>,
-        trial: usize,
-        live: &[bool; W],
-        u_finite: &[bool; W],
+        t: &BlockTrial<'_, W>,
         amax: &mut [f64],
         states: &mut [JobState],
         stops: &mut [Option<Termination>; W],
     ) -> bool {
-        #[cfg(target_arch = "x86_64")]
-        {
-            /// `record_body` compiled for AVX2 and FMA, whose lane loops then take four lanes
-            /// an instruction (the same values: no operation is fused that is not a `mul_add`).
-            ///
-            /// # Safety
-            /// The CPU must have AVX2 and FMA.
-            #[target_feature(enable = "avx2,fma")]
-            #[allow(clippy::too_many_arguments)]
-            unsafe fn avx2<const W: usize>(
-                book: &mut LaneBook<'_, W>,
-                blk: &LaneBlock<W>,
-                trial: usize,
-                live: &[bool; W],
-                u_finite: &[bool; W],
-                amax: &mut [f64],
-                states: &mut [JobState],
-                stops: &mut [Option<Termination>; W],
-            ) -> bool {
-                book.record_body(blk, trial, live, u_finite, amax, states, stops)
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU has AVX2 and FMA (checked just above).
-                return unsafe { avx2(self, blk, trial, live, u_finite, amax, states, stops) };
-            }
-        }
-        self.record_body(blk, trial, live, u_finite, amax, states, stops)
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    fn record_body(
-        &mut self,
-        blk: &LaneBlock<W>,
-        trial: usize,
-        live: &[bool; W],
-        u_finite: &[bool; W],
-        amax: &mut [f64],
-        states: &mut [JobState],
-        stops: &mut [Option<Termination>; W],
-    ) -> bool {
-        let (lam, dt) = (self.lam, self.dt);
-        let all = blk.block_sums(false, lam);
-        let mut any_lane = false;
-        for (now, &kind) in self.now.iter_mut().zip(&self.kinds) {
-            from_sums(kind, &all, dt, now);
-            any_lane |= needs_lanes(kind, &all, live);
-        }
-        // The lanes the sums do not serve: norms other than L1, L2 and sup, and L1/L2 where
-        // the direct sum is NaN, infinite or below the floor.
-        if any_lane {
-            for (l, _) in live.iter().enumerate().filter(|(_, on)| **on) {
-                let mut norms = LaneNorms::new(blk, l, lam, dt, amax);
-                let recorded = self.s.recorded_norms.iter().zip(&self.kinds);
-                for ((norm, &kind), now) in recorded.zip(self.now.iter_mut()) {
-                    if needs_lane(kind, &all, l) {
-                        now[l] = norms.eval(*norm, Samples::All);
-                    }
-                }
-            }
-        }
-        for (l, st) in states.iter_mut().enumerate() {
-            if live[l] {
-                for (now, curve) in self.now.iter().zip(st.outcome.curves.iter_mut()) {
-                    curve.push(now[l]);
-                }
-            }
-        }
-        let recorded = self
-            .now
-            .iter()
-            .zip(&mut self.best)
-            .zip(&mut self.best_trial);
-        for ((now, best), best_trial) in recorded {
-            for l in 0..W {
-                let lower = now[l] < best[l];
-                best[l] = if lower { now[l] } else { best[l] };
-                best_trial[l] = if lower { trial } else { best_trial[l] };
-            }
-        }
-        // The sup of none is +0 without a lead; every sample is controllable then.
-        self.unc_sup = if lam == 0 {
-            [0.0; W]
-        } else {
-            blk.uncontrollable_sups()
-        };
-        let ctrl = (lam > 0).then(|| blk.block_sums(true, lam));
-        self.ctrl_sup = match (self.sup_idx, &ctrl) {
-            (Some(k), _) if lam == 0 => self.now[k],
-            (_, Some(c)) => c.sup,
-            (_, None) => all.sup,
-        };
-        if lam > 0 {
-            for (ok, unc) in self.applicable.iter_mut().zip(&self.unc_sup) {
-                *ok &= *unc == 0.0;
-            }
-        }
-        // Theorem check on the controllable samples.
-        for (norm, k, ratio) in &mut self.checks {
-            let v = match &ctrl {
-                None => &self.now[*k],
-                Some(c) => {
-                    let kind = FromSums::of(*norm);
-                    from_sums(kind, c, dt, &mut self.ctrl_values);
-                    if needs_lanes(kind, c, live) {
-                        for (l, &on) in live.iter().enumerate() {
-                            if on && needs_lane(kind, c, l) {
-                                let mut norms = LaneNorms::new(blk, l, lam, dt, amax);
-                                self.ctrl_values[l] = norms.eval(*norm, Samples::Controllable);
-                            }
-                        }
-                    }
-                    &self.ctrl_values
-                }
-            };
-            ratio.step(v, trial, self.floor_factor, &self.bounds);
-        }
-        // Stop rules: lane by lane only in a trial where one of them may act (a lane's first
-        // trial within tolerance, a non-finite or too large error, the last trial).
-        let sup = match self.sup_idx {
-            Some(k) => self.now[k],
-            None => all.sup,
-        };
-        let s = self.s;
-        let mut event = trial >= s.max_trials || self.tol_idx.is_none();
-        if let Some(k) = self.tol_idx {
-            for l in 0..W {
-                let quiet = sup[l].is_finite()
-                    & u_finite[l]
-                    & (sup[l] <= s.divergence_threshold)
-                    & ((self.now[k][l] > s.tolerance) | self.trials_to_tol[l].is_some());
-                event |= live[l] & !quiet;
-            }
-        }
-        if !event {
-            return false;
-        }
-        let mut stopped = false;
-        for (l, st) in states.iter_mut().enumerate() {
-            if !live[l] {
-                continue;
-            }
-            let tol_value = || match self.tol_idx {
-                Some(k) => self.now[k][l],
-                None => LaneNorms::new(blk, l, lam, dt, amax).eval(s.tolerance_norm, Samples::All),
-            };
-            let tol_at = &mut self.trials_to_tol[l];
-            if let Some(t) = stop_rule(s, trial, sup[l], u_finite[l], tol_value, tol_at) {
-                stops[l] = Some(t);
-                self.write(l, trial, st);
-                stopped = true;
-            }
-        }
-        stopped
+        record_on(self.isa, self, t, amax, states, stops)
     }
 
     /// Lane `l`'s state after trial `trial` into its job's.
@@ -308,6 +153,159 @@ impl<'s, const W: usize> LaneBook<'s, W> {
             *dst = ratio.lane(l);
         }
     }
+}
+
+/// A block's trial as the book takes it: the block after the trial's pass, the trial's number,
+/// the lanes whose jobs still run and whether each lane's inputs are finite.
+pub(super) struct BlockTrial<'a, const W: usize> {
+    pub(super) blk: &'a LaneBlock<W>,
+    pub(super) trial: usize,
+    pub(super) live: &'a [bool; W],
+    pub(super) u_finite: &'a [bool; W],
+}
+
+isa_dispatch!(
+    /// [`record_body`] on the lane kernel's instruction set, for the block widths its lane
+    /// trials are compiled for: the lane loops then take four (AVX2) or eight (AVX-512) lanes an
+    /// instruction, with the same values (no operation is fused that is not a `mul_add`).
+    fn record_on => record_body(
+        book: &mut LaneBook<'_, W>,
+        t: &BlockTrial<'_, W>,
+        amax: &mut [f64],
+        states: &mut [JobState],
+        stops: &mut [Option<Termination>; W],
+    ) -> bool
+        if lane_path_compiled
+);
+
+/// [`LaneBook::record`]'s work.
+#[inline(always)]
+fn record_body<const W: usize>(
+    book: &mut LaneBook<'_, W>,
+    t: &BlockTrial<'_, W>,
+    amax: &mut [f64],
+    states: &mut [JobState],
+    stops: &mut [Option<Termination>; W],
+) -> bool {
+    let BlockTrial {
+        blk,
+        trial,
+        live,
+        u_finite,
+    } = *t;
+    let (lam, dt) = (book.lam, book.dt);
+    let all = blk.block_sums(false, lam);
+    let mut any_lane = false;
+    for (now, &kind) in book.now.iter_mut().zip(&book.kinds) {
+        from_sums(kind, &all, dt, now);
+        any_lane |= needs_lanes(kind, &all, live);
+    }
+    // The lanes the sums do not serve: norms other than L1, L2 and sup, and L1/L2 where
+    // the direct sum is NaN, infinite or below the floor.
+    if any_lane {
+        for (l, _) in live.iter().enumerate().filter(|(_, on)| **on) {
+            let mut norms = LaneNorms::new(blk, l, lam, dt, amax);
+            let recorded = book.s.recorded_norms.iter().zip(&book.kinds);
+            for ((norm, &kind), now) in recorded.zip(book.now.iter_mut()) {
+                if needs_lane(kind, &all, l) {
+                    now[l] = norms.eval(*norm, Samples::All);
+                }
+            }
+        }
+    }
+    for (l, st) in states.iter_mut().enumerate() {
+        if live[l] {
+            for (now, curve) in book.now.iter().zip(st.outcome.curves.iter_mut()) {
+                curve.push(now[l]);
+            }
+        }
+    }
+    let recorded = book
+        .now
+        .iter()
+        .zip(&mut book.best)
+        .zip(&mut book.best_trial);
+    for ((now, best), best_trial) in recorded {
+        for l in 0..W {
+            let lower = now[l] < best[l];
+            best[l] = if lower { now[l] } else { best[l] };
+            best_trial[l] = if lower { trial } else { best_trial[l] };
+        }
+    }
+    // The sup of none is +0 without a lead; every sample is controllable then.
+    book.unc_sup = if lam == 0 {
+        [0.0; W]
+    } else {
+        blk.uncontrollable_sups()
+    };
+    let ctrl = (lam > 0).then(|| blk.block_sums(true, lam));
+    book.ctrl_sup = match (book.sup_idx, &ctrl) {
+        (Some(k), _) if lam == 0 => book.now[k],
+        (_, Some(c)) => c.sup,
+        (_, None) => all.sup,
+    };
+    if lam > 0 {
+        for (ok, unc) in book.applicable.iter_mut().zip(&book.unc_sup) {
+            *ok &= *unc == 0.0;
+        }
+    }
+    // Theorem check on the controllable samples.
+    for (norm, k, ratio) in &mut book.checks {
+        let v = match &ctrl {
+            None => &book.now[*k],
+            Some(c) => {
+                let kind = book.kinds[*k];
+                from_sums(kind, c, dt, &mut book.ctrl_values);
+                if needs_lanes(kind, c, live) {
+                    for (l, &on) in live.iter().enumerate() {
+                        if on && needs_lane(kind, c, l) {
+                            let mut norms = LaneNorms::new(blk, l, lam, dt, amax);
+                            book.ctrl_values[l] = norms.eval(*norm, Samples::Controllable);
+                        }
+                    }
+                }
+                &book.ctrl_values
+            }
+        };
+        ratio.step(v, trial, book.floor_factor, &book.bounds);
+    }
+    // Stop rules: lane by lane only in a trial where one of them may act (a lane's first
+    // trial within tolerance, a non-finite or too large error, the last trial).
+    let sup = match book.sup_idx {
+        Some(k) => book.now[k],
+        None => all.sup,
+    };
+    let s = book.s;
+    let mut event = trial >= s.max_trials || book.tol_idx.is_none();
+    if let Some(k) = book.tol_idx {
+        for l in 0..W {
+            let quiet = sup[l].is_finite()
+                & u_finite[l]
+                & (sup[l] <= s.divergence_threshold)
+                & ((book.now[k][l] > s.tolerance) | book.trials_to_tol[l].is_some());
+            event |= live[l] & !quiet;
+        }
+    }
+    if !event {
+        return false;
+    }
+    let mut stopped = false;
+    for (l, st) in states.iter_mut().enumerate() {
+        if !live[l] {
+            continue;
+        }
+        let tol_value = || match book.tol_idx {
+            Some(k) => book.now[k][l],
+            None => LaneNorms::new(blk, l, lam, dt, amax).eval(s.tolerance_norm, Samples::All),
+        };
+        let tol_at = &mut book.trials_to_tol[l];
+        if let Some(t) = stop_rule(s, trial, sup[l], u_finite[l], tol_value, tol_at) {
+            stops[l] = Some(t);
+            book.write(l, trial, st);
+            stopped = true;
+        }
+    }
+    stopped
 }
 
 /// `kind`'s value in every lane from `sums`, as [`LaneNorms::eval`] forms it from the same sums

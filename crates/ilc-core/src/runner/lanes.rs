@@ -13,7 +13,7 @@
 //! Each block runs its own trial loop to the end; a job that stops has its lane zeroed (it then
 //! computes zeros, never denormals or NaNs), and the block ends when all its jobs have stopped.
 
-use super::lane_book::LaneBook;
+use super::lane_book::{BlockTrial, LaneBook};
 use super::{new_state, reference_term, JobInput, JobOutcome, JobState, Samples, TrialNorms};
 use crate::kernel::{
     LaneBlock, LaneLaw, LaneSums, StateSpaceLanes, LANES, NARROW_LANES, TAIL_LANES,
@@ -222,7 +222,8 @@ impl Driver<'_> {
             .first()
             .map(|j| j.settings)
             .filter(|s| (jobs.iter()).all(|j| std::ptr::eq(j.settings, *s) || j.settings == *s));
-        let mut book = shared.map(|s| LaneBook::<W>::new(s, states, lam, n, dt));
+        let isa = self.ss.isa();
+        let mut book = shared.map(|s| LaneBook::<W>::new(s, isa, states, lam, n, dt));
         let (mut u_finite, mut stops) = ([false; W], std::array::from_fn(|_| None));
         let mut trial = 1;
         loop {
@@ -242,15 +243,15 @@ impl Driver<'_> {
                 }
             }
             let any_stop = match &mut book {
-                Some(b) => b.record(
-                    blk,
-                    trial,
-                    &live,
-                    &u_finite,
-                    &mut self.amax,
-                    states,
-                    &mut stops,
-                ),
+                Some(b) => {
+                    let t = BlockTrial {
+                        blk,
+                        trial,
+                        live: &live,
+                        u_finite: &u_finite,
+                    };
+                    b.record(&t, &mut self.amax, states, &mut stops)
+                }
                 None => stops.iter().any(Option::is_some),
             };
             if any_stop {

@@ -632,11 +632,12 @@ fn run<S: Shape, const W: usize, const G: usize>(
 }
 
 /// Whether blocks of `w` lanes are compiled for `isa`'s vector path, the runner's lane trials and
-/// the kernel's passes alike: for the blocks they use there (full blocks of [`RunnerLanes`]
+/// the kernel's passes (and the runner's bookkeeping of those blocks) alike: for the blocks they
+/// use there (full blocks of [`RunnerLanes`]
 /// lanes, and the tail blocks). The other pairs (AVX2 with 32 lanes, AVX-512 with 16) run the
 /// baseline path, which gives the same bits: compiling every width for every path doubled
 /// ilc-core's release build time.
-pub(super) const fn lane_path_compiled(isa: Isa, w: usize) -> bool {
+pub(crate) const fn lane_path_compiled(isa: Isa, w: usize) -> bool {
     w == TAIL_LANES || w == isa.select::<RunnerLanes>()
 }
 
