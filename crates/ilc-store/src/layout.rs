@@ -177,6 +177,24 @@ pub(crate) fn fsync_dir(dir: &Path) -> Result<()> {
         .map_err(io_err("fsync folder", dir))
 }
 
+/// Start writing `file`'s dirty pages back to disk, without waiting for them: the fsync that
+/// makes the file durable then has less left to wait for (a commit appends a part's row groups
+/// one by one and fsyncs it at the end: bench-e3's 12 MB curves part waited 20-27 ms in its
+/// fsync, 15-23 ms with this after each row group). Only a hint: Linux's `sync_file_range`,
+/// nothing elsewhere; an I/O error it meets is reported by that fsync.
+pub(crate) fn start_writeback(file: &File) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: sync_file_range reads only its integer arguments; the descriptor stays open
+        // while `file` is borrowed. Offset 0 and length 0 mean the whole file.
+        let _ =
+            unsafe { libc::sync_file_range(file.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE) };
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = file;
+}
+
 /// Rename `from` to `to` (same folder).
 pub(crate) fn rename(from: &Path, to: &Path) -> Result<()> {
     std::fs::rename(from, to).map_err(io_err("rename into place", from))

@@ -25,6 +25,7 @@ use arrow_array::cast::AsArray;
 use crate::batch_thread::BatchThread;
 use crate::error::{io_err, pq_err, Result, StoreError};
 use crate::key::{parse_job_key_hex, JobKey};
+use crate::layout::start_writeback;
 use crate::schema::{Table, SCHEMA_VERSION};
 
 /// Footer key-value metadata key: canonical study text.
@@ -220,6 +221,8 @@ impl RowGroupPart {
         }
         group.close().map_err(pq_err(&self.path))?;
         self.rows += rows;
+        // Its bytes go to disk while the next groups are encoded, not all in the final fsync.
+        start_writeback(self.writer.inner());
         Ok(())
     }
 
