@@ -555,7 +555,15 @@ impl ResultsWriter {
         self.manifest = next;
         report.jobs = self.jobs.len() as u64;
         report.parts_written = staged.len();
-        self.committed.extend(self.pending_keys.drain());
+        if self.committed.is_empty() {
+            // A fresh folder's first commit (often a run's only one): the pending set becomes the
+            // committed one, instead of 10^4-10^6 keys hashed again after the commit point.
+            std::mem::swap(&mut self.committed, &mut self.pending_keys);
+            // Room for a commit of the same size, as the drained set had.
+            self.pending_keys.reserve(self.committed.len());
+        } else {
+            self.committed.extend(self.pending_keys.drain());
+        }
         // Fresh vectors, not ones of this commit's size: those would hold a second commit's
         // worth of memory while the rows are freed (measured: 370 -> 480 MiB peak on
         // benches/memory_1m.sh, for no gain in its time).
