@@ -1,7 +1,11 @@
 #!/usr/bin/env python3
 """Interleaved A/B timing of `ilc-sweep run STUDY --fresh` for several binaries (or one binary under
 several environments): each round runs every candidate once, in turn, so drift of this VM's speed hits
-all of them alike. Prints the median and minimum process wall time and the median user + system CPU.
+all of them alike. Prints the median and minimum process wall time and the median user + system CPU,
+then, for every candidate after the first, the paired ratios: each round's wall (and CPU) divided by the
+first candidate's in the same round. Their median, with a 95% bootstrap interval (fixed seed) and the
+rounds it was faster in, resolves changes of a few percent that independent medians cannot on a host
+whose speed drifts between rounds.
 
     python3 benches/interleave.py 15 old=/tmp/ilc_old new=target/release/ilc-sweep
     python3 benches/interleave.py 15 --study studies/bench-e3.toml a=target/release/ilc-sweep \
@@ -10,6 +14,7 @@ all of them alike. Prints the median and minimum process wall time and the media
 A candidate is LABEL=BINARY or LABEL=VAR=VALUE[,VAR=VALUE...]:BINARY. Results go to a temporary folder.
 """
 import os
+import random
 import shutil
 import statistics
 import subprocess
@@ -60,6 +65,25 @@ def main(argv):
     for label, (wall, cpu) in times.items():
         print(f"{label:20s} wall median {statistics.median(wall):.4f} s  min {min(wall):.4f} s  "
               f"cpu median {statistics.median(cpu):.4f} s  ({rounds} runs)")
+    first, (base_wall, base_cpu) = next(iter(times.items()))
+    for label, (wall, cpu) in list(times.items())[1:]:
+        parts = []
+        for what, ours, theirs in (("wall", wall, base_wall), ("cpu", cpu, base_cpu)):
+            ratios = [a / b for a, b in zip(ours, theirs)]
+            lo, hi = bootstrap_median(ratios)
+            faster = sum(r < 1 for r in ratios)
+            parts.append(f"{what} {statistics.median(ratios):.3f} [{lo:.3f}, {hi:.3f}], "
+                         f"faster in {faster}/{len(ratios)}")
+        print(f"{label:20s} / {first}, paired: " + "; ".join(parts))
+
+
+def bootstrap_median(values, resamples=2000, seed=1):
+    """95% percentile-bootstrap interval of the median of `values` (a fixed seed: the same
+    measurements print the same interval)."""
+    rng = random.Random(seed)
+    medians = sorted(
+        statistics.median(rng.choices(values, k=len(values))) for _ in range(resamples))
+    return medians[int(0.025 * resamples)], medians[int(0.975 * resamples) - 1]
 
 
 if __name__ == "__main__":
