@@ -148,6 +148,9 @@ pub struct ResultsWriter {
     curves: Vec<CurveRows>,
     signals: Vec<SignalRows>,
     pending_rows: [usize; 3],
+    /// A commit leaves its rows to the process's exit instead of freeing them
+    /// ([`ResultsWriter::finish_before_exit`]).
+    leave_rows: bool,
     /// The removal of a fresh start's old parts, still running (see [`Self::open_as`]); waited for
     /// before anything is written to the folder, and before the lock is released.
     removing: Option<Removal>,
@@ -401,6 +404,7 @@ impl ResultsWriter {
             curves: Vec::new(),
             signals: Vec::new(),
             pending_rows: [0; 3],
+            leave_rows: false,
             removing,
             lock,
         };
@@ -567,11 +571,16 @@ impl ResultsWriter {
         // Fresh vectors, not ones of this commit's size: those would hold a second commit's
         // worth of memory while the rows are freed (measured: 370 -> 480 MiB peak on
         // benches/memory_1m.sh, for no gain in its time).
-        drop_elsewhere((
+        let rows = (
             std::mem::take(&mut self.jobs),
             std::mem::take(&mut self.curves),
             std::mem::take(&mut self.signals),
-        ));
+        );
+        if self.leave_rows {
+            std::mem::forget(rows);
+        } else {
+            drop_elsewhere(rows);
+        }
         self.pending_rows = [0; 3];
         report.committed_jobs = self.committed.len() as u64;
         publish(&staged)?;
@@ -607,6 +616,20 @@ impl ResultsWriter {
     /// target's rows of work after the last job (a million-job sweep spent 1.5-2.2 s so).
     /// `compact` merges everything.
     pub fn finish(mut self) -> Result<Manifest> {
+        self.finish_commit()
+    }
+
+    /// [`Self::finish`] for a process that exits next (the CLI's `run`): the last commit's rows
+    /// are left for the exit to reclaim instead of being freed. Freeing them (on a thread of their
+    /// own) while the process printed its summary and exited delayed the exit: bench-e3's last
+    /// manifest write to exit took 1.9-8.1 ms, median 5.7 (10 runs), against 1.8-2.2 ms without.
+    /// Everything is committed exactly as by [`Self::finish`].
+    pub fn finish_before_exit(mut self) -> Result<Manifest> {
+        self.leave_rows = true;
+        self.finish_commit()
+    }
+
+    fn finish_commit(&mut self) -> Result<Manifest> {
         self.commit()?;
         let below = self.options.finish_merge_rows();
         let work: Vec<_> = Table::ALL
@@ -728,6 +751,53 @@ mod tests {
             curve: None,
             signals: Vec::new(),
         }
+    }
+
+    /// `finish_before_exit` commits what `finish` commits: the same keys and the same rows in
+    /// every table, with a commit before it (whose rows are freed) and its own last commit
+    /// (whose rows it leaves to the exit).
+    #[test]
+    fn finish_before_exit_commits_what_finish_commits() {
+        let tmp = tempfile::tempdir().unwrap();
+        let write = |name: &str, before_exit: bool| {
+            let dir = tmp.path().join(name);
+            let (mut w, _) =
+                ResultsWriter::open(&dir, spec(), OpenMode::Fresh, WriterOptions::default())
+                    .unwrap();
+            for key in 1..=40u128 {
+                let mut r = record(key * 7919);
+                let mut curve = CurveRows::new(r.job.job_key);
+                for t in 0..1 + key % 5 {
+                    curve.push_trial(&[key as f64 / (t + 1) as f64]);
+                }
+                r.curve = Some(curve);
+                w.push(r).unwrap();
+                if key == 25 {
+                    w.commit().unwrap();
+                }
+            }
+            let manifest = if before_exit {
+                w.finish_before_exit().unwrap()
+            } else {
+                w.finish().unwrap()
+            };
+            let read = crate::ResultsReader::open(&dir).unwrap();
+            let jobs: Vec<JobRow> = read.jobs().map(|r| r.unwrap()).collect();
+            let curves: Vec<CurveRows> = read.curves().map(|r| r.unwrap()).collect();
+            (
+                manifest.committed_jobs,
+                read.committed_keys().unwrap(),
+                jobs,
+                curves,
+            )
+        };
+        let finished = write("finish", false);
+        let before_exit = write("before-exit", true);
+        assert_eq!(finished.0, 40);
+        assert_eq!(finished.1.len(), 40);
+        let trials: u32 = finished.3.iter().map(|c| c.trials).sum();
+        assert_eq!(trials, (1..=40u32).map(|k| 1 + k % 5).sum::<u32>());
+        assert_eq!(finished, before_exit);
     }
 
     /// A fresh start removes the previous results' parts while the run goes on (they are still

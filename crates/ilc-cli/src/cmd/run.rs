@@ -231,8 +231,8 @@ pub fn run(args: Args) -> anyhow::Result<Exit> {
             Ok(())
         },
     )?;
-    writer.commit()?;
-    let manifest = writer.finish()?;
+    // The last commit; the process exits soon after, so its rows are not freed.
+    let manifest = writer.finish_before_exit()?;
     show.finish();
     let secs = start.elapsed().as_secs_f64();
     eprintln!(
