@@ -622,13 +622,14 @@ impl ResultsWriter {
     /// [`Self::finish`] for a process that exits next (the CLI's `run`): the last commit's rows
     /// are left for the exit to reclaim instead of being freed. Freeing them (on a thread of their
     /// own) while the process printed its summary and exited delayed the exit: bench-e3's last
-    /// manifest write to exit took 1.9-8.1 ms, median 5.7 (10 runs), against 1.8-2.2 ms without.
-    /// Everything is committed exactly as by [`Self::finish`].
+    /// manifest write to exit took 2.4-7.9 ms (10 runs), against 1.8-2.3 ms without. Everything
+    /// is committed exactly as by [`Self::finish`].
     pub fn finish_before_exit(mut self) -> Result<Manifest> {
         self.leave_rows = true;
         self.finish_commit()
     }
 
+    /// The last commit and the merge of the smallest parts (see [`Self::finish`]).
     fn finish_commit(&mut self) -> Result<Manifest> {
         self.commit()?;
         let below = self.options.finish_merge_rows();
