@@ -33,5 +33,9 @@ echo "== property-test seed: PROPTEST_RNG_SEED=$PROPTEST_RNG_SEED"
 echo "== doc tests"
 cargo test --workspace --doc --quiet
 
+# The API docs as errors: a broken intra-doc link or a malformed doc comment fails the suite.
+echo "== API docs (cargo doc, warnings are errors)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
+
 echo "== all tests (nextest)"
 cargo nextest run --workspace --profile ci
