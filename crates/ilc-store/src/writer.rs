@@ -148,13 +148,19 @@ pub struct ResultsWriter {
     curves: Vec<CurveRows>,
     signals: Vec<SignalRows>,
     pending_rows: [usize; 3],
-    /// A commit leaves its rows to the process's exit instead of freeing them
-    /// ([`ResultsWriter::finish_before_exit`]).
-    leave_rows: bool,
     /// The removal of a fresh start's old parts, still running (see [`Self::open_as`]); waited for
     /// before anything is written to the folder, and before the lock is released.
     removing: Option<Removal>,
     lock: FolderLock,
+}
+
+/// What a commit does with the rows it made durable.
+#[derive(Debug, Clone, Copy)]
+enum Rows {
+    /// Free them on a thread of their own ([`drop_elsewhere`]).
+    Free,
+    /// Leave them to the process's exit, which follows ([`ResultsWriter::finish_before_exit`]).
+    LeaveToExit,
 }
 
 /// Files being removed on a thread of their own.
@@ -404,7 +410,6 @@ impl ResultsWriter {
             curves: Vec::new(),
             signals: Vec::new(),
             pending_rows: [0; 3],
-            leave_rows: false,
             removing,
             lock,
         };
@@ -514,6 +519,11 @@ impl ResultsWriter {
     /// commit point (moving parts into place, merging) is returned too, but the jobs are committed
     /// ([`ResultsWriter::is_committed`] says so) and the next open finishes the move.
     pub fn commit(&mut self) -> Result<CommitReport> {
+        self.commit_rows(Rows::Free)
+    }
+
+    /// [`Self::commit`], whose committed rows are then freed or left to the process's exit.
+    fn commit_rows(&mut self, rows_after: Rows) -> Result<CommitReport> {
         self.settle_removal()?;
         let mut report = CommitReport {
             committed_jobs: self.committed.len() as u64,
@@ -576,10 +586,9 @@ impl ResultsWriter {
             std::mem::take(&mut self.curves),
             std::mem::take(&mut self.signals),
         );
-        if self.leave_rows {
-            std::mem::forget(rows);
-        } else {
-            drop_elsewhere(rows);
+        match rows_after {
+            Rows::Free => drop_elsewhere(rows),
+            Rows::LeaveToExit => std::mem::forget(rows),
         }
         self.pending_rows = [0; 3];
         report.committed_jobs = self.committed.len() as u64;
@@ -616,7 +625,7 @@ impl ResultsWriter {
     /// target's rows of work after the last job (a million-job sweep spent 1.5-2.2 s so).
     /// `compact` merges everything.
     pub fn finish(mut self) -> Result<Manifest> {
-        self.finish_commit()
+        self.finish_commit(Rows::Free)
     }
 
     /// [`Self::finish`] for a process that exits next (the CLI's `run`): the last commit's rows
@@ -625,13 +634,12 @@ impl ResultsWriter {
     /// manifest write to exit took 2.4-7.9 ms (10 runs), against 1.8-2.3 ms without. Everything
     /// is committed exactly as by [`Self::finish`].
     pub fn finish_before_exit(mut self) -> Result<Manifest> {
-        self.leave_rows = true;
-        self.finish_commit()
+        self.finish_commit(Rows::LeaveToExit)
     }
 
     /// The last commit and the merge of the smallest parts (see [`Self::finish`]).
-    fn finish_commit(&mut self) -> Result<Manifest> {
-        self.commit()?;
+    fn finish_commit(&mut self, rows_after: Rows) -> Result<Manifest> {
+        self.commit_rows(rows_after)?;
         let below = self.options.finish_merge_rows();
         let work: Vec<_> = Table::ALL
             .into_iter()
