@@ -74,6 +74,7 @@ mod encode;
 pub mod error;
 mod folder;
 pub mod key;
+mod key_stats;
 pub mod layout;
 pub mod lock;
 pub mod manifest;

@@ -16,7 +16,7 @@ use parquet::arrow::arrow_writer::{
 use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::{KeyValue, SortingColumn};
-use parquet::file::properties::WriterProperties;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::types::ColumnPath;
 
@@ -25,6 +25,7 @@ use arrow_array::cast::AsArray;
 use crate::batch_thread::BatchThread;
 use crate::error::{io_err, pq_err, Result, StoreError};
 use crate::key::{parse_job_key_hex, JobKey};
+use crate::key_stats::KeyRuns;
 use crate::layout::start_writeback;
 use crate::schema::{Table, SCHEMA_VERSION};
 
@@ -65,6 +66,16 @@ pub(crate) struct FileMeta {
     pub tool_version: String,
 }
 
+/// Who computes the `job_key` statistics of the curves and signals tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum KeyStatistics {
+    /// [`KeyRuns::fill`], from the runs of the dictionary keys: what the store writes.
+    Runs,
+    /// The Parquet writer, row by row: the reference the runs are tested against.
+    #[cfg(test)]
+    Parquet,
+}
+
 /// The Parquet writer properties of a part file of `table` (compression, dictionaries, row-group
 /// size, sorting columns, footer metadata).
 pub(crate) fn properties(
@@ -72,6 +83,17 @@ pub(crate) fn properties(
     meta: &FileMeta,
     table: Table,
     schema: &SchemaRef,
+) -> Result<WriterProperties> {
+    properties_with(format, meta, table, schema, KeyStatistics::Runs)
+}
+
+/// [`properties`], with the `job_key` statistics computed by `key_statistics`.
+pub(crate) fn properties_with(
+    format: &PartFormat,
+    meta: &FileMeta,
+    table: Table,
+    schema: &SchemaRef,
+    key_statistics: KeyStatistics,
 ) -> Result<WriterProperties> {
     let level = ZstdLevel::try_new(format.zstd_level)
         .map_err(pq_err(format!("zstd level {}", format.zstd_level)))?;
@@ -120,6 +142,12 @@ pub(crate) fn properties(
     // mantissas: zstd saved 12% of bench-e3's curves (12.2 -> 10.8 MB) for about 15% of the
     // whole run's CPU time, so they are stored uncompressed. Everything else stays zstd (the jobs
     // table's floats halve under it).
+    // The curves' and signals' job_key repeats a key on every row: its statistics come from
+    // the runs of its dictionary keys (`KeyRuns::fill`), not from comparing every row.
+    if table != Table::Jobs && key_statistics == KeyStatistics::Runs {
+        builder = builder
+            .set_column_statistics_enabled(ColumnPath::from("job_key"), EnabledStatistics::None);
+    }
     for field in schema.fields() {
         if matches!(field.data_type(), DataType::Float64 | DataType::Float32) {
             let column = ColumnPath::from(field.name().as_str());
@@ -255,10 +283,7 @@ pub(crate) fn encode_row_group(
     path: &Path,
     table: Table,
 ) -> Result<Vec<ArrowColumnChunk>> {
-    let mut fields = FieldWriters {
-        fields: 0..schema.fields().len(),
-        writers,
-    };
+    let mut fields = FieldWriters::new(0..schema.fields().len(), writers, table);
     for batch in batches {
         fields.write(schema, &batch?, path, table)?;
     }
@@ -270,9 +295,22 @@ pub(crate) fn encode_row_group(
 struct FieldWriters {
     fields: std::ops::Range<usize>,
     writers: Vec<ArrowColumnWriter>,
+    /// The `job_key` columns written, when these fields start with the curves' or signals'
+    /// `job_key` (its statistics are filled in from them on closing).
+    keys: Option<KeyRuns>,
 }
 
 impl FieldWriters {
+    /// The writers of `fields` of a `table` row group.
+    fn new(fields: std::ops::Range<usize>, writers: Vec<ArrowColumnWriter>, table: Table) -> Self {
+        let keys = (fields.start == 0 && table != Table::Jobs).then(KeyRuns::default);
+        Self {
+            fields,
+            writers,
+            keys,
+        }
+    }
+
     /// Encode `batch`'s columns of these fields.
     fn write(
         &mut self,
@@ -296,6 +334,9 @@ impl FieldWriters {
                 ),
             });
         };
+        if let (Some(keys), Some(column)) = (self.keys.as_mut(), columns.first()) {
+            keys.push(column);
+        }
         for (field, column) in fields.iter().zip(columns) {
             for leaf in compute_leaves(field, column).map_err(pq_err(path))? {
                 let Some(w) = leaf_writers.next() else {
@@ -318,7 +359,11 @@ impl FieldWriters {
             .writers
             .into_iter()
             .map(|w| w.close().map_err(pq_err(path)));
-        chunks.collect()
+        let mut chunks: Vec<ArrowColumnChunk> = chunks.collect::<Result<_>>()?;
+        if let (Some(keys), Some(chunk)) = (self.keys.as_ref(), chunks.first_mut()) {
+            keys.fill(chunk, path)?;
+        }
+        Ok(chunks)
     }
 }
 
@@ -427,14 +472,8 @@ impl SplitGroup {
         // for the results tables) the whole row group is encoded here.
         let split = writers.len() == n && n >= 2;
         let half = if split { n / 2 } else { n };
-        let later = split.then(|| FieldWriters {
-            fields: half..n,
-            writers: writers.split_off(half),
-        });
-        let own = FieldWriters {
-            fields: 0..half,
-            writers,
-        };
+        let later = split.then(|| FieldWriters::new(half..n, writers.split_off(half), table));
+        let own = FieldWriters::new(0..half, writers, table);
         let helper = later
             .map(|fields| start_helper(fields, schema.clone(), path, table))
             .transpose()?;

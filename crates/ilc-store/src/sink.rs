@@ -718,16 +718,24 @@ pub(crate) mod tests {
         std::fs::create_dir_all(writer_staging_dir(dir, crate::layout::MAIN_WRITER)).unwrap();
     }
 
-    /// `batches` of `table` written by the plain Arrow writer, and by [`SplitEncoder`] (half of
-    /// the columns on a helper thread): the two files' bytes.
-    fn arrow_and_split_bytes(
+    /// `batches` of `table` written by the plain Arrow writer with all of its own statistics,
+    /// and by [`SplitEncoder`] (half of the columns on a helper thread, `job_key` statistics
+    /// from the key runs): the two files' bytes.
+    pub(crate) fn arrow_and_split_bytes(
         c: &WriteCtx,
         dir: &Path,
         table: Table,
         batches: &[RecordBatch],
     ) -> (Vec<u8>, Vec<u8>) {
         let schema = c.schemas.get(table);
-        let props = crate::part::properties(&c.format, &c.meta, table, schema).unwrap();
+        let props = crate::part::properties_with(
+            &c.format,
+            &c.meta,
+            table,
+            schema,
+            crate::part::KeyStatistics::Parquet,
+        )
+        .unwrap();
         let plain = dir.join("plain.parquet");
         let file = std::fs::File::create(&plain).unwrap();
         let mut w =
