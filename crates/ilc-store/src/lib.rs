@@ -69,12 +69,12 @@
 //! ```
 
 mod batch_thread;
+mod column_stats;
 mod decode;
 mod encode;
 pub mod error;
 mod folder;
 pub mod key;
-mod key_stats;
 pub mod layout;
 pub mod lock;
 pub mod manifest;

@@ -23,9 +23,9 @@ use parquet::schema::types::ColumnPath;
 use arrow_array::cast::AsArray;
 
 use crate::batch_thread::BatchThread;
+use crate::column_stats::{computed_statistics, ColumnStats};
 use crate::error::{io_err, pq_err, Result, StoreError};
 use crate::key::{parse_job_key_hex, JobKey};
-use crate::key_stats::KeyRuns;
 use crate::layout::start_writeback;
 use crate::schema::{Table, SCHEMA_VERSION};
 
@@ -66,12 +66,12 @@ pub(crate) struct FileMeta {
     pub tool_version: String,
 }
 
-/// Who computes the `job_key` statistics of the curves and signals tables.
+/// Who computes the statistics of the columns [`computed_statistics`] names.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum KeyStatistics {
-    /// [`KeyRuns::fill`], from the runs of the dictionary keys: what the store writes.
-    Runs,
-    /// The Parquet writer, row by row: the reference the runs are tested against.
+pub(crate) enum StatisticsBy {
+    /// The store ([`ColumnStats::fill`]): what it writes.
+    Store,
+    /// The Parquet writer, value by value: the reference the store's are tested against.
     #[cfg(test)]
     Parquet,
 }
@@ -84,16 +84,17 @@ pub(crate) fn properties(
     table: Table,
     schema: &SchemaRef,
 ) -> Result<WriterProperties> {
-    properties_with(format, meta, table, schema, KeyStatistics::Runs)
+    properties_with(format, meta, table, schema, StatisticsBy::Store)
 }
 
-/// [`properties`], with the `job_key` statistics computed by `key_statistics`.
+/// [`properties`], with the statistics of the columns [`computed_statistics`] names computed by
+/// `by`.
 pub(crate) fn properties_with(
     format: &PartFormat,
     meta: &FileMeta,
     table: Table,
     schema: &SchemaRef,
-    key_statistics: KeyStatistics,
+    by: StatisticsBy,
 ) -> Result<WriterProperties> {
     let level = ZstdLevel::try_new(format.zstd_level)
         .map_err(pq_err(format!("zstd level {}", format.zstd_level)))?;
@@ -142,11 +143,15 @@ pub(crate) fn properties_with(
     // mantissas: zstd saved 12% of bench-e3's curves (12.2 -> 10.8 MB) for about 15% of the
     // whole run's CPU time, so they are stored uncompressed. Everything else stays zstd (the jobs
     // table's floats halve under it).
-    // The curves' and signals' job_key repeats a key on every row: its statistics come from
-    // the runs of its dictionary keys (`KeyRuns::fill`), not from comparing every row.
-    if table != Table::Jobs && key_statistics == KeyStatistics::Runs {
-        builder = builder
-            .set_column_statistics_enabled(ColumnPath::from("job_key"), EnabledStatistics::None);
+    // The curves' and signals' job_key and float columns get their statistics from the store
+    // (`ColumnStats::fill`), computed per run of a key and by plain comparisons.
+    if by == StatisticsBy::Store {
+        for field in schema.fields() {
+            if computed_statistics(table, field).is_some() {
+                let column = ColumnPath::from(field.name().as_str());
+                builder = builder.set_column_statistics_enabled(column, EnabledStatistics::None);
+            }
+        }
     }
     for field in schema.fields() {
         if matches!(field.data_type(), DataType::Float64 | DataType::Float32) {
@@ -283,7 +288,7 @@ pub(crate) fn encode_row_group(
     path: &Path,
     table: Table,
 ) -> Result<Vec<ArrowColumnChunk>> {
-    let mut fields = FieldWriters::new(0..schema.fields().len(), writers, table);
+    let mut fields = FieldWriters::new(0..schema.fields().len(), writers, schema, table, path)?;
     for batch in batches {
         fields.write(schema, &batch?, path, table)?;
     }
@@ -295,20 +300,45 @@ pub(crate) fn encode_row_group(
 struct FieldWriters {
     fields: std::ops::Range<usize>,
     writers: Vec<ArrowColumnWriter>,
-    /// The `job_key` columns written, when these fields start with the curves' or signals'
-    /// `job_key` (its statistics are filled in from them on closing).
-    keys: Option<KeyRuns>,
+    /// The columns whose statistics the store computes ([`computed_statistics`]), by their
+    /// position among these fields, with what they were given.
+    stats: Vec<(usize, ColumnStats)>,
 }
 
 impl FieldWriters {
-    /// The writers of `fields` of a `table` row group.
-    fn new(fields: std::ops::Range<usize>, writers: Vec<ArrowColumnWriter>, table: Table) -> Self {
-        let keys = (fields.start == 0 && table != Table::Jobs).then(KeyRuns::default);
-        Self {
+    /// The writers of `fields` of a `table` row group (one leaf per field when the store
+    /// computes any of their statistics).
+    fn new(
+        fields: std::ops::Range<usize>,
+        writers: Vec<ArrowColumnWriter>,
+        schema: &SchemaRef,
+        table: Table,
+        path: &Path,
+    ) -> Result<Self> {
+        let stats: Vec<(usize, ColumnStats)> = (schema.fields().iter().enumerate())
+            .filter(|(i, _)| fields.contains(i))
+            .filter_map(|(i, f)| {
+                Some((
+                    i - fields.start,
+                    ColumnStats::new(computed_statistics(table, f)?),
+                ))
+            })
+            .collect();
+        if !stats.is_empty() && writers.len() != fields.len() {
+            return Err(StoreError::Internal {
+                what: format!(
+                    "{}: {} column writers for the {table} table's {} fields",
+                    path.display(),
+                    writers.len(),
+                    fields.len()
+                ),
+            });
+        }
+        Ok(Self {
             fields,
             writers,
-            keys,
-        }
+            stats,
+        })
     }
 
     /// Encode `batch`'s columns of these fields.
@@ -334,8 +364,10 @@ impl FieldWriters {
                 ),
             });
         };
-        if let (Some(keys), Some(column)) = (self.keys.as_mut(), columns.first()) {
-            keys.push(column);
+        for (at, stats) in &mut self.stats {
+            if let Some(column) = columns.get(*at) {
+                stats.push(column);
+            }
         }
         for (field, column) in fields.iter().zip(columns) {
             for leaf in compute_leaves(field, column).map_err(pq_err(path))? {
@@ -360,8 +392,10 @@ impl FieldWriters {
             .into_iter()
             .map(|w| w.close().map_err(pq_err(path)));
         let mut chunks: Vec<ArrowColumnChunk> = chunks.collect::<Result<_>>()?;
-        if let (Some(keys), Some(chunk)) = (self.keys.as_ref(), chunks.first_mut()) {
-            keys.fill(chunk, path)?;
+        for (at, stats) in &self.stats {
+            if let Some(chunk) = chunks.get_mut(*at) {
+                stats.fill(chunk, path)?;
+            }
         }
         Ok(chunks)
     }
@@ -472,8 +506,10 @@ impl SplitGroup {
         // for the results tables) the whole row group is encoded here.
         let split = writers.len() == n && n >= 2;
         let half = if split { n / 2 } else { n };
-        let later = split.then(|| FieldWriters::new(half..n, writers.split_off(half), table));
-        let own = FieldWriters::new(0..half, writers, table);
+        let later = split
+            .then(|| FieldWriters::new(half..n, writers.split_off(half), schema, table, path))
+            .transpose()?;
+        let own = FieldWriters::new(0..half, writers, schema, table, path)?;
         let helper = later
             .map(|fields| start_helper(fields, schema.clone(), path, table))
             .transpose()?;

@@ -719,8 +719,8 @@ pub(crate) mod tests {
     }
 
     /// `batches` of `table` written by the plain Arrow writer with all of its own statistics,
-    /// and by [`SplitEncoder`] (half of the columns on a helper thread, `job_key` statistics
-    /// from the key runs): the two files' bytes.
+    /// and by [`SplitEncoder`] (half of the columns on a helper thread, the statistics of the
+    /// columns `computed_statistics` names from the store): the two files' bytes.
     pub(crate) fn arrow_and_split_bytes(
         c: &WriteCtx,
         dir: &Path,
@@ -733,7 +733,7 @@ pub(crate) mod tests {
             &c.meta,
             table,
             schema,
-            crate::part::KeyStatistics::Parquet,
+            crate::part::StatisticsBy::Parquet,
         )
         .unwrap();
         let plain = dir.join("plain.parquet");

@@ -1,0 +1,568 @@
+//! Statistics of the `curves` and `signals` tables' columns computed by the store instead of
+//! the Parquet writer: `job_key` from the runs of its dictionary keys, and the float columns
+//! in a pass of plain comparisons.
+//!
+//! Those tables repeat a job's key on every row (a dictionary column with one value per run of
+//! a key, see [`crate::schema::batch_schema`]). The Parquet writer's own statistics compare
+//! every row's string with the running minimum and maximum: two `memcmp`s per row, about 46 M
+//! of bench-e3's 1.67 G instructions for its 500,000 curve rows, and more for signals (a row per
+//! sample). The same statistics need one comparison per run. Its float statistics take about
+//! 22 instructions per value (comparisons in IEEE 754 total order); plain comparisons that
+//! skip NaN take about 5, and total order only matters for the sign of a zero extreme and for
+//! a page of nothing but NaN, which get a second pass.
+//!
+//! So these columns are written with the writer's statistics off ([`computed_statistics`] says
+//! which, for [`crate::part::properties`] and the encoders alike), and [`ColumnStats::fill`]
+//! then gives each chunk what the writer would have given it: the chunk's minimum, maximum,
+//! null count, NaN count and unencoded size, and the column index (each page's minimum, maximum
+//! and NaN count, the boundary order). The offset index, with each page's unencoded size, the
+//! writer makes either way. The files are byte for byte the ones the writer makes with its own
+//! statistics (tested, with NaN, infinities and signed zeros).
+
+use std::cmp::Ordering;
+use std::path::Path;
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float64Type, Int32Type};
+use arrow_array::{Array, ArrayRef};
+use arrow_schema::{DataType, Field};
+use parquet::arrow::arrow_writer::ArrowColumnChunk;
+use parquet::basic::{BoundaryOrder, Type as PhysicalType};
+use parquet::data_type::ByteArray;
+use parquet::file::metadata::ColumnIndexBuilder;
+use parquet::file::statistics::{Statistics, ValueStatistics};
+
+use crate::error::{pq_err, Result, StoreError};
+use crate::schema::Table;
+
+/// The writer's default truncation of min/max values, in statistics and in the column index.
+/// Job keys (32 hex digits) are shorter, so nothing is truncated; a longer value is refused
+/// rather than given statistics that would differ from the writer's.
+const TRUNCATE_LENGTH: usize = 64;
+
+/// Which statistics of a column the store computes itself, if any.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Computed {
+    /// `job_key` of curves and signals: from its dictionary runs.
+    Key,
+    /// A non-nullable Float64 column of curves and signals.
+    F64,
+}
+
+/// The statistics the store computes for `field` of `table` (the writer's are then off).
+pub(crate) fn computed_statistics(table: Table, field: &Field) -> Option<Computed> {
+    if table == Table::Jobs || field.is_nullable() {
+        return None;
+    }
+    match field.data_type() {
+        _ if field.name() == "job_key" => Some(Computed::Key),
+        DataType::Float64 => Some(Computed::F64),
+        _ => None,
+    }
+}
+
+/// One column's batches of one row group, in order, kept (reference-counted, not copied) until
+/// its chunk is closed.
+pub(crate) struct ColumnStats {
+    kind: Computed,
+    columns: Vec<ArrayRef>,
+    rows: usize,
+}
+
+/// The minimum, maximum and unencoded bytes of a range of `job_key` rows.
+struct KeySpan<'a> {
+    min: &'a [u8],
+    max: &'a [u8],
+    bytes: i64,
+}
+
+/// The statistics of a range of float rows, as the writer keeps them: the total-order minimum
+/// and maximum of the values that are not NaN (of the NaNs when there are no others), and the
+/// NaN count.
+#[derive(Clone, Copy)]
+struct FloatSpan {
+    min: f64,
+    max: f64,
+    nans: u64,
+}
+
+impl ColumnStats {
+    /// Statistics of kind `kind`, nothing written yet.
+    pub(crate) fn new(kind: Computed) -> Self {
+        Self {
+            kind,
+            columns: Vec::new(),
+            rows: 0,
+        }
+    }
+
+    /// Keep a batch's column.
+    pub(crate) fn push(&mut self, column: &ArrayRef) {
+        self.rows += column.len();
+        self.columns.push(column.clone());
+    }
+
+    /// Give the chunk (written with the writer's statistics off) the statistics and column
+    /// index the writer computes for a required column of this kind.
+    pub(crate) fn fill(&self, chunk: &mut ArrowColumnChunk, path: &Path) -> Result<()> {
+        let close = chunk.close_mut();
+        let Some(offsets) = close.offset_index.as_ref() else {
+            return Err(internal(path, "has no offset index"));
+        };
+        if close.rows_written != self.rows as u64 {
+            return Err(internal(path, "was written with another row count"));
+        }
+        // Page p holds the rows from its first row index to the next page's.
+        let starts: Vec<usize> = (offsets.page_locations.iter())
+            .map(|p| p.first_row_index as usize)
+            .collect();
+        if starts.first() != Some(&0) {
+            return Err(internal(path, "has no first page"));
+        }
+        let ends = starts.iter().skip(1).copied().chain([self.rows]);
+        let pages: Vec<(usize, usize)> = starts.iter().copied().zip(ends).collect();
+        let (index, statistics, bytes) = match self.kind {
+            Computed::Key => self.key_statistics(&pages, path)?,
+            Computed::F64 => self.float_statistics(&pages, path)?,
+        };
+        close.column_index = Some(index.build().map_err(pq_err(path))?);
+        close.metadata = (close.metadata.clone().into_builder())
+            .set_statistics(statistics)
+            .set_unencoded_byte_array_data_bytes(bytes)
+            .build()
+            .map_err(pq_err(path))?;
+        Ok(())
+    }
+
+    /// The runs of equal keys, in row order: (key bytes, rows). A run never spans two batches.
+    fn runs(&self, path: &Path) -> Result<Vec<(&[u8], usize)>> {
+        let mut runs: Vec<(&[u8], usize)> = Vec::new();
+        for column in &self.columns {
+            let Some(dict) = column.as_dictionary_opt::<Int32Type>() else {
+                return Err(internal(path, "is not an Int32 dictionary"));
+            };
+            let Some(values) = dict.values().as_string_opt::<i32>() else {
+                return Err(internal(path, "has no string dictionary"));
+            };
+            if dict.keys().null_count() > 0 || values.null_count() > 0 {
+                return Err(internal(path, "holds a null"));
+            }
+            let mut last = None;
+            for &k in dict.keys().values().iter() {
+                if last == Some(k) {
+                    if let Some(run) = runs.last_mut() {
+                        run.1 += 1;
+                    }
+                    continue;
+                }
+                let Some(i) = usize::try_from(k).ok().filter(|&i| i < values.len()) else {
+                    return Err(internal(path, "has a key outside its dictionary"));
+                };
+                let value = values.value(i).as_bytes();
+                if value.len() > TRUNCATE_LENGTH {
+                    return Err(internal(path, "holds a value longer than 64 bytes"));
+                }
+                runs.push((value, 1));
+                last = Some(k);
+            }
+        }
+        Ok(runs)
+    }
+
+    /// `job_key`: the column index, the chunk statistics and unencoded bytes.
+    fn key_statistics(
+        &self,
+        pages: &[(usize, usize)],
+        path: &Path,
+    ) -> Result<(ColumnIndexBuilder, Statistics, Option<i64>)> {
+        let mut runs = self.runs(path)?.into_iter().peekable();
+        let mut spans: Vec<KeySpan<'_>> = Vec::with_capacity(pages.len());
+        for &(start, end) in pages {
+            let mut left = end.saturating_sub(start);
+            let mut span: Option<KeySpan<'_>> = None;
+            while left > 0 {
+                let Some((value, count)) = runs.peek_mut() else {
+                    return Err(internal(path, "has fewer rows than its pages"));
+                };
+                let take = (*count).min(left);
+                let s = span.get_or_insert(KeySpan {
+                    min: value,
+                    max: value,
+                    bytes: 0,
+                });
+                s.min = s.min.min(value);
+                s.max = s.max.max(value);
+                s.bytes += (value.len() * take) as i64;
+                *count -= take;
+                left -= take;
+                if *count == 0 {
+                    runs.next();
+                }
+            }
+            spans.push(span.ok_or_else(|| internal(path, "has an empty page"))?);
+        }
+        if runs.next().is_some() {
+            return Err(internal(path, "has more rows than its pages"));
+        }
+        let mut index = ColumnIndexBuilder::new(PhysicalType::BYTE_ARRAY);
+        for s in &spans {
+            index.append(false, s.min.to_vec(), s.max.to_vec(), 0, None);
+        }
+        index.set_boundary_order(boundary_order(&spans, |a, b| {
+            (a.min.cmp(b.min), a.max.cmp(b.max))
+        }));
+        let min = spans.iter().map(|s| s.min).min();
+        let max = spans.iter().map(|s| s.max).max();
+        let statistics = ValueStatistics::new(
+            min.map(|v| ByteArray::from(v.to_vec())),
+            max.map(|v| ByteArray::from(v.to_vec())),
+            None,
+            Some(0),
+            false,
+        )
+        .with_nan_count(None)
+        .with_backwards_compatible_min_max(false);
+        let bytes = spans.iter().map(|s| s.bytes).sum();
+        Ok((index, Statistics::ByteArray(statistics), Some(bytes)))
+    }
+
+    /// A float column: the column index and the chunk statistics.
+    fn float_statistics(
+        &self,
+        pages: &[(usize, usize)],
+        path: &Path,
+    ) -> Result<(ColumnIndexBuilder, Statistics, Option<i64>)> {
+        let mut slices: Vec<&[f64]> = Vec::with_capacity(self.columns.len());
+        for column in &self.columns {
+            let Some(values) = column.as_primitive_opt::<Float64Type>() else {
+                return Err(internal(path, "is not a Float64 column"));
+            };
+            if values.null_count() > 0 {
+                return Err(internal(path, "holds a null"));
+            }
+            slices.push(values.values());
+        }
+        let mut spans: Vec<FloatSpan> = Vec::with_capacity(pages.len());
+        let (mut slice, mut at) = (0usize, 0usize);
+        for &(start, end) in pages {
+            let mut left = end.saturating_sub(start);
+            let mut parts: Vec<&[f64]> = Vec::new();
+            while left > 0 {
+                let Some(values) = slices.get(slice) else {
+                    return Err(internal(path, "has fewer rows than its pages"));
+                };
+                let take = (values.len() - at).min(left);
+                parts.push(&values[at..at + take]);
+                at += take;
+                left -= take;
+                if at == values.len() {
+                    (slice, at) = (slice + 1, 0);
+                }
+            }
+            spans.push(float_span(&parts).ok_or_else(|| internal(path, "has an empty page"))?);
+        }
+        if slices.get(slice).is_some_and(|v| at < v.len()) || slice + 1 < slices.len() {
+            return Err(internal(path, "has more rows than its pages"));
+        }
+        let mut index = ColumnIndexBuilder::new(PhysicalType::DOUBLE);
+        for s in &spans {
+            let nans = i64::try_from(s.nans).unwrap_or(i64::MAX);
+            let (min, max) = (s.min.to_le_bytes().to_vec(), s.max.to_le_bytes().to_vec());
+            index.append(false, min, max, 0, Some(nans));
+        }
+        index.set_boundary_order(boundary_order(&spans, |a, b| {
+            (a.min.total_cmp(&b.min), a.max.total_cmp(&b.max))
+        }));
+        // The chunk's extremes from the pages', as the writer merges them: a NaN extreme only
+        // while every page so far had nothing but NaNs.
+        let mut chunk = spans[0];
+        chunk.nans = 0;
+        for s in &spans {
+            chunk.min = merge_extreme(chunk.min, s.min, Ordering::Less);
+            chunk.max = merge_extreme(chunk.max, s.max, Ordering::Greater);
+            chunk.nans += s.nans;
+        }
+        let statistics =
+            ValueStatistics::new(Some(chunk.min), Some(chunk.max), None, Some(0), false)
+                .with_nan_count(Some(chunk.nans))
+                .with_backwards_compatible_min_max(false);
+        Ok((index, Statistics::Double(statistics), None))
+    }
+}
+
+/// The writer's boundary order of pages: ascending unless a page's min or max is below the
+/// previous page's, descending unless one is above (`cmp` compares (mins, maxes)).
+fn boundary_order<T>(pages: &[T], cmp: impl Fn(&T, &T) -> (Ordering, Ordering)) -> BoundaryOrder {
+    let (mut ascending, mut descending) = (true, true);
+    for pair in pages.windows(2) {
+        let (min, max) = cmp(&pair[0], &pair[1]);
+        ascending &= min != Ordering::Greater && max != Ordering::Greater;
+        descending &= min != Ordering::Less && max != Ordering::Less;
+    }
+    match (ascending, descending) {
+        (true, _) => BoundaryOrder::ASCENDING,
+        (false, true) => BoundaryOrder::DESCENDING,
+        (false, false) => BoundaryOrder::UNORDERED,
+    }
+}
+
+/// The running extreme `current` updated by `new` (`wins`: the ordering by which `new`
+/// replaces it): a NaN never replaces a number, a number always replaces a NaN, and otherwise
+/// the IEEE 754 total order decides.
+fn merge_extreme(current: f64, new: f64, wins: Ordering) -> f64 {
+    match (current.is_nan(), new.is_nan()) {
+        (false, true) => current,
+        (true, false) => new,
+        _ if new.total_cmp(&current) == wins => new,
+        _ => current,
+    }
+}
+
+/// The statistics of the rows of `parts` (None for no rows). The common case is one pass of
+/// comparisons (which skip NaN) and a NaN count; a zero extreme then takes its sign from a
+/// second look (total order puts -0 below +0), and a range of nothing but NaN takes the
+/// total-order extremes of its NaNs.
+fn float_span(parts: &[&[f64]]) -> Option<FloatSpan> {
+    let (mut min, mut max, mut nans, mut rows) = (f64::INFINITY, f64::NEG_INFINITY, 0u64, 0usize);
+    for part in parts {
+        rows += part.len();
+        for &v in part.iter() {
+            min = if v < min { v } else { min };
+            max = if v > max { v } else { max };
+            nans += u64::from(v.is_nan());
+        }
+    }
+    if rows == 0 {
+        return None;
+    }
+    let values = || parts.iter().flat_map(|p| p.iter().copied());
+    if nans as usize == rows {
+        // Only NaNs: their extremes in total order.
+        let first = values().next()?;
+        let (min, max) = values().fold((first, first), |(lo, hi), v| {
+            (
+                if v.total_cmp(&lo) == Ordering::Less {
+                    v
+                } else {
+                    lo
+                },
+                if v.total_cmp(&hi) == Ordering::Greater {
+                    v
+                } else {
+                    hi
+                },
+            )
+        });
+        return Some(FloatSpan { min, max, nans });
+    }
+    if min == 0.0 {
+        let negative = values().any(|v| v == 0.0 && v.is_sign_negative());
+        min = if negative { -0.0 } else { 0.0 };
+    }
+    if max == 0.0 {
+        let positive = values().any(|v| v == 0.0 && v.is_sign_positive());
+        max = if positive { 0.0 } else { -0.0 };
+    }
+    Some(FloatSpan { min, max, nans })
+}
+
+fn internal(path: &Path, what: &str) -> StoreError {
+    StoreError::Internal {
+        what: format!(
+            "{}: a column whose statistics the store computes {what}",
+            path.display()
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use arrow_array::RecordBatch;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+
+    use crate::record::{CurveRows, SignalRows};
+    use crate::rows::TableRow;
+    use crate::schema::Table;
+    use crate::sink::tests::{arrow_and_split_bytes, ctx, curves};
+
+    /// Curves of `jobs` jobs (0 to 12 trials each) with the keys `key(j)`, in job order.
+    fn curves_keyed(jobs: u64, key: impl Fn(u64) -> u128) -> Vec<CurveRows> {
+        let mut rows = curves(jobs);
+        for (j, r) in rows.iter_mut().enumerate() {
+            r.job_key = key(j as u64);
+        }
+        rows
+    }
+
+    /// The pages of each row group of the file at `path` and the boundary order of its job_key
+    /// column index.
+    fn layout(path: &std::path::Path) -> Vec<(usize, String)> {
+        let options = parquet::file::serialized_reader::ReadOptionsBuilder::new()
+            .with_page_index()
+            .build();
+        let file = std::fs::File::open(path).unwrap();
+        let reader = SerializedFileReader::new_with_options(file, options).unwrap();
+        let meta = reader.metadata();
+        (0..meta.num_row_groups())
+            .map(|g| {
+                let pages = meta.page_index_for_row_group(g);
+                let (Some(offsets), Some(index)) = (pages.offset_index(0), pages.column_index(0))
+                else {
+                    panic!("{}: no page index for job_key", path.display());
+                };
+                let order = format!("{:?}", index.get_boundary_order());
+                (offsets.page_locations().len(), order)
+            })
+            .collect()
+    }
+
+    /// Row groups of several data pages (20,000 rows each), keys ascending, descending and out
+    /// of order, batches cut inside runs of one key: the job_key statistics from the runs give
+    /// exactly the file the Parquet writer makes with its own (chunk statistics, column index
+    /// with the boundary order, unencoded sizes per page).
+    #[test]
+    fn curves_statistics_from_runs_are_the_writers_over_many_pages() {
+        let n = 12_000u64;
+        type Key = Box<dyn Fn(u64) -> u128>;
+        let orders: [(&str, Key, &str); 3] = [
+            (
+                "ascending",
+                Box::new(|j| u128::from(j) << 64),
+                "Some(ASCENDING)",
+            ),
+            (
+                "descending",
+                Box::new(move |j| u128::from(n - j) << 64),
+                "Some(DESCENDING)",
+            ),
+            // A permutation: the pages' ranges overlap.
+            (
+                "unordered",
+                Box::new(move |j| u128::from((j * 7919) % n) << 70),
+                "Some(UNORDERED)",
+            ),
+        ];
+        for (name, key, order) in orders {
+            let rows = curves_keyed(n, key);
+            let c = ctx(50_000, 1000);
+            let tmp = tempfile::tempdir().unwrap();
+            let batches: Vec<RecordBatch> = (rows.chunks(777))
+                .map(|r| CurveRows::encode(&c.schemas, r).unwrap())
+                .collect();
+            let total: usize = batches.iter().map(RecordBatch::num_rows).sum();
+            assert!(total > 60_000, "{total} rows");
+            let (plain, split) = arrow_and_split_bytes(&c, tmp.path(), Table::Curves, &batches);
+            let pages = layout(&tmp.path().join("split.parquet"));
+            // Several pages per row group, and a row group of the order meant.
+            assert_eq!(pages[0].0, 3, "{name}: {pages:?}");
+            assert!(
+                pages.iter().any(|(p, o)| *p >= 2 && o == order),
+                "{name}: {pages:?}"
+            );
+            assert!(
+                plain == split,
+                "{name}: {} against {} bytes",
+                split.len(),
+                plain.len()
+            );
+        }
+    }
+
+    /// Float statistics where they are subtle: NaN (with payloads and signs) among numbers, a
+    /// page of nothing but NaN, signed zeros (total order puts -0 below +0), infinities, and
+    /// negative values; row groups of several pages, batches cut inside pages.
+    #[test]
+    fn float_statistics_are_the_writers_with_nan_infinities_and_signed_zeros() {
+        let payload_nan = f64::from_bits(f64::NAN.to_bits() | 1);
+        let negative_nan = -f64::NAN;
+        // Regions of rows, each longer than a page (about 20,000 rows), so that some pages
+        // hold nothing but NaN (the first page of a row group among them).
+        let value = |row: usize, norm: u32| -> f64 {
+            let x = (row % 97) as f64;
+            match (norm, row, row % 7) {
+                // Numbers, zeros of both signs, NaNs.
+                (0, 0..20_000, 0) => f64::NAN,
+                (0, 0..20_000, 1) => -0.0,
+                (0, 0..20_000, 2) => 0.0,
+                (0, 0..20_000, _) => x + 1.0,
+                // Nothing but NaNs, of several payloads and both signs.
+                (0, 20_000..70_000, 0) => negative_nan,
+                (0, 20_000..70_000, 1) => payload_nan,
+                (0, 20_000..70_000, _) => f64::NAN,
+                // Only negative zeros and +inf, then only +0.
+                (0, 70_000..85_000, 3) => f64::INFINITY,
+                (0, 70_000..85_000, _) => -0.0,
+                (0, _, _) => 0.0,
+                // The second norm: a first page of NaNs, a region of -0, then negative numbers,
+                // -inf and NaN.
+                (_, 0..25_000, 0) => payload_nan,
+                (_, 0..25_000, _) => f64::NAN,
+                (_, 25_000..50_000, _) => -0.0,
+                (_, _, 0) => f64::NEG_INFINITY,
+                (_, _, 1) => negative_nan,
+                (_, _, _) => -x,
+            }
+        };
+        let mut rows = curves(16_000);
+        let mut row = 0usize;
+        for r in rows.iter_mut() {
+            for t in 0..r.trials as usize {
+                for (norm, errors) in r.errors.iter_mut().enumerate() {
+                    errors[t] = value(row, norm as u32);
+                }
+                row += 1;
+            }
+        }
+        assert!(row > 90_000, "{row} rows");
+        for row_group_rows in [100_000, 45_000] {
+            let c = ctx(row_group_rows, 1000);
+            let tmp = tempfile::tempdir().unwrap();
+            let batches: Vec<RecordBatch> = (rows.chunks(1234))
+                .map(|r| CurveRows::encode(&c.schemas, r).unwrap())
+                .collect();
+            let (plain, split) = arrow_and_split_bytes(&c, tmp.path(), Table::Curves, &batches);
+            assert!(layout(&tmp.path().join("split.parquet"))[0].0 >= 3);
+            assert!(
+                plain == split,
+                "row groups of {row_group_rows}: {} against {} bytes",
+                split.len(),
+                plain.len()
+            );
+        }
+    }
+
+    /// The signals table (a row per sample), one row group of several pages.
+    #[test]
+    fn signals_statistics_from_runs_are_the_writers() {
+        let rows: Vec<SignalRows> = (0..300u64)
+            .flat_map(|j| {
+                (1..=3u32).map(move |trial| {
+                    let v: Vec<f64> = (0..40).map(|i| (j * 40 + i) as f64).collect();
+                    SignalRows {
+                        job_key: (u128::from(j) * 0x9e37_79b9) << 32,
+                        trial,
+                        t: v.clone(),
+                        yd: v.clone(),
+                        y: v.clone(),
+                        u: v.clone(),
+                        e: v,
+                    }
+                })
+            })
+            .collect();
+        let c = ctx(100_000, 64);
+        let tmp = tempfile::tempdir().unwrap();
+        let batches: Vec<RecordBatch> = (rows.chunks(50))
+            .map(|r| SignalRows::encode(&c.schemas, r).unwrap())
+            .collect();
+        let (plain, split) = arrow_and_split_bytes(&c, tmp.path(), Table::Signals, &batches);
+        let pages = layout(&tmp.path().join("split.parquet"));
+        assert_eq!(pages[0].0, 2, "{pages:?}");
+        assert!(
+            plain == split,
+            "{} against {} bytes",
+            split.len(),
+            plain.len()
+        );
+    }
+}
