@@ -61,29 +61,40 @@ pub(crate) fn computed_statistics(table: Table, field: &Field) -> Option<Compute
     }
 }
 
-/// One column's batches of one row group, in order, kept (reference-counted, not copied) until
-/// its chunk is closed.
+/// Rows per summarised block: the Parquet writer's mini-batch (its default write batch size,
+/// which the store does not change). The writer ends a page only after a mini-batch, and each
+/// batch it is given starts a new one, so every page is made of whole blocks of a batch.
+const BLOCK_ROWS: usize = parquet::file::properties::DEFAULT_WRITE_BATCH_SIZE;
+
+/// One column's statistics in one row group, as summaries of blocks of [`BLOCK_ROWS`] rows of
+/// each batch: a few words per block, so no column is kept until the chunk is closed.
 pub(crate) struct ColumnStats {
     kind: Computed,
-    columns: Vec<ArrayRef>,
+    blocks: Vec<Block>,
+}
+
+/// The summary of a block of rows.
+struct Block {
     rows: usize,
+    span: Span,
 }
 
-/// The minimum, maximum and unencoded bytes of a range of `job_key` rows.
-struct KeySpan<'a> {
-    min: &'a [u8],
-    max: &'a [u8],
-    bytes: i64,
-}
-
-/// The statistics of a range of float rows, as the writer keeps them: the total-order minimum
-/// and maximum of the values that are not NaN (of the NaNs when there are no others), and the
-/// NaN count.
-#[derive(Clone, Copy)]
-struct FloatSpan {
-    min: f64,
-    max: f64,
-    nans: u64,
+/// The statistics of a range of rows.
+#[derive(Clone)]
+enum Span {
+    /// `job_key`: the least and greatest key and the bytes of all the rows' keys.
+    Key {
+        min: Vec<u8>,
+        max: Vec<u8>,
+        bytes: i64,
+    },
+    /// Floats, exactly as the writer orders them (IEEE 754 total order): the extremes of the
+    /// values that are not NaN and of the NaNs, and the NaN count.
+    F64 {
+        numbers: Option<(f64, f64)>,
+        nan_range: Option<(f64, f64)>,
+        nans: u64,
+    },
 }
 
 impl ColumnStats {
@@ -91,25 +102,91 @@ impl ColumnStats {
     pub(crate) fn new(kind: Computed) -> Self {
         Self {
             kind,
-            columns: Vec::new(),
-            rows: 0,
+            blocks: Vec::new(),
         }
     }
 
-    /// Keep a batch's column.
-    pub(crate) fn push(&mut self, column: &ArrayRef) {
-        self.rows += column.len();
-        self.columns.push(column.clone());
+    /// Summarise a batch's column, block by block from its first row.
+    pub(crate) fn push(&mut self, column: &ArrayRef, path: &Path) -> Result<()> {
+        match self.kind {
+            Computed::Key => self.push_keys(column, path),
+            Computed::F64 => self.push_floats(column, path),
+        }
+    }
+
+    fn push_keys(&mut self, column: &ArrayRef, path: &Path) -> Result<()> {
+        let Some(dict) = column.as_dictionary_opt::<Int32Type>() else {
+            return Err(internal(path, "is not an Int32 dictionary"));
+        };
+        let Some(values) = dict.values().as_string_opt::<i32>() else {
+            return Err(internal(path, "has no string dictionary"));
+        };
+        if dict.keys().null_count() > 0 || values.null_count() > 0 {
+            return Err(internal(path, "holds a null"));
+        }
+        for keys in dict.keys().values().chunks(BLOCK_ROWS) {
+            let mut span: Option<(&[u8], &[u8])> = None;
+            let mut bytes = 0i64;
+            let mut rest = keys;
+            // One comparison per run of equal keys.
+            while let Some(&k) = rest.first() {
+                let run = rest.iter().position(|&x| x != k).unwrap_or(rest.len());
+                rest = &rest[run..];
+                let Some(i) = usize::try_from(k).ok().filter(|&i| i < values.len()) else {
+                    return Err(internal(path, "has a key outside its dictionary"));
+                };
+                let value = values.value(i).as_bytes();
+                if value.len() > TRUNCATE_LENGTH {
+                    return Err(internal(path, "holds a value longer than 64 bytes"));
+                }
+                bytes += (value.len() * run) as i64;
+                span = Some(match span {
+                    None => (value, value),
+                    Some((lo, hi)) => (lo.min(value), hi.max(value)),
+                });
+            }
+            if let Some((min, max)) = span {
+                let span = Span::Key {
+                    min: min.to_vec(),
+                    max: max.to_vec(),
+                    bytes,
+                };
+                self.blocks.push(Block {
+                    rows: keys.len(),
+                    span,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn push_floats(&mut self, column: &ArrayRef, path: &Path) -> Result<()> {
+        let Some(values) = column.as_primitive_opt::<Float64Type>() else {
+            return Err(internal(path, "is not a Float64 column"));
+        };
+        if values.null_count() > 0 {
+            return Err(internal(path, "holds a null"));
+        }
+        for block in values.values().chunks(BLOCK_ROWS) {
+            self.blocks.push(Block {
+                rows: block.len(),
+                span: float_span(block),
+            });
+        }
+        Ok(())
     }
 
     /// Give the chunk (written with the writer's statistics off) the statistics and column
-    /// index the writer computes for a required column of this kind.
+    /// index the writer computes for a required column of this kind. Should a page not be
+    /// made of whole blocks (a writer that cut pages elsewhere), the chunk keeps no statistics:
+    /// the file stays right, only less prunable (and the store's tests fail).
     pub(crate) fn fill(&self, chunk: &mut ArrowColumnChunk, path: &Path) -> Result<()> {
         let close = chunk.close_mut();
         let Some(offsets) = close.offset_index.as_ref() else {
             return Err(internal(path, "has no offset index"));
         };
-        if close.rows_written != self.rows as u64 {
+        let rows: usize = self.blocks.iter().map(|b| b.rows).sum();
+        if close.rows_written != rows as u64 {
             return Err(internal(path, "was written with another row count"));
         }
         // Page p holds the rows from its first row index to the next page's.
@@ -119,11 +196,35 @@ impl ColumnStats {
         if starts.first() != Some(&0) {
             return Err(internal(path, "has no first page"));
         }
-        let ends = starts.iter().skip(1).copied().chain([self.rows]);
-        let pages: Vec<(usize, usize)> = starts.iter().copied().zip(ends).collect();
+        let ends = starts.iter().skip(1).copied().chain([rows]);
+        let mut pages: Vec<Span> = Vec::with_capacity(starts.len());
+        let mut blocks = self.blocks.iter();
+        let mut at = 0usize;
+        for end in ends {
+            let mut page: Option<Span> = None;
+            while at < end {
+                let Some(block) = blocks.next() else {
+                    return Err(internal(path, "has fewer rows than its pages"));
+                };
+                at += block.rows;
+                page = Some(match page {
+                    None => block.span.clone(),
+                    Some(p) => p.merge(&block.span),
+                });
+            }
+            match page {
+                Some(p) if at == end => pages.push(p),
+                // A page boundary inside a block: no statistics (see above).
+                Some(_) => return Ok(()),
+                None => return Err(internal(path, "has an empty page")),
+            }
+        }
         let (index, statistics, bytes) = match self.kind {
-            Computed::Key => self.key_statistics(&pages, path)?,
-            Computed::F64 => self.float_statistics(&pages, path)?,
+            Computed::Key => key_statistics(&pages),
+            Computed::F64 => float_statistics(&pages),
+        };
+        let Some(statistics) = statistics else {
+            return Err(internal(path, "has no pages"));
         };
         close.column_index = Some(index.build().map_err(pq_err(path))?);
         close.metadata = (close.metadata.clone().into_builder())
@@ -133,161 +234,136 @@ impl ColumnStats {
             .map_err(pq_err(path))?;
         Ok(())
     }
+}
 
-    /// The runs of equal keys, in row order: (key bytes, rows). A run never spans two batches.
-    fn runs(&self, path: &Path) -> Result<Vec<(&[u8], usize)>> {
-        let mut runs: Vec<(&[u8], usize)> = Vec::new();
-        for column in &self.columns {
-            let Some(dict) = column.as_dictionary_opt::<Int32Type>() else {
-                return Err(internal(path, "is not an Int32 dictionary"));
-            };
-            let Some(values) = dict.values().as_string_opt::<i32>() else {
-                return Err(internal(path, "has no string dictionary"));
-            };
-            if dict.keys().null_count() > 0 || values.null_count() > 0 {
-                return Err(internal(path, "holds a null"));
-            }
-            let mut last = None;
-            for &k in dict.keys().values().iter() {
-                if last == Some(k) {
-                    if let Some(run) = runs.last_mut() {
-                        run.1 += 1;
-                    }
-                    continue;
-                }
-                let Some(i) = usize::try_from(k).ok().filter(|&i| i < values.len()) else {
-                    return Err(internal(path, "has a key outside its dictionary"));
-                };
-                let value = values.value(i).as_bytes();
-                if value.len() > TRUNCATE_LENGTH {
-                    return Err(internal(path, "holds a value longer than 64 bytes"));
-                }
-                runs.push((value, 1));
-                last = Some(k);
-            }
+impl Span {
+    /// The statistics of this range followed by `next` (one column's blocks are all of its
+    /// kind).
+    fn merge(self, next: &Span) -> Span {
+        match (self, next) {
+            (
+                Span::Key { min, max, bytes },
+                Span::Key {
+                    min: lo,
+                    max: hi,
+                    bytes: more,
+                },
+            ) => Span::Key {
+                min: if *lo < min { lo.clone() } else { min },
+                max: if *hi > max { hi.clone() } else { max },
+                bytes: bytes + more,
+            },
+            (
+                Span::F64 {
+                    numbers,
+                    nan_range,
+                    nans,
+                },
+                Span::F64 {
+                    numbers: more_numbers,
+                    nan_range: more_nans,
+                    nans: count,
+                },
+            ) => Span::F64 {
+                numbers: total_order_range(numbers, *more_numbers),
+                nan_range: total_order_range(nan_range, *more_nans),
+                nans: nans + count,
+            },
+            (span, _) => span,
         }
-        Ok(runs)
     }
 
-    /// `job_key`: the column index, the chunk statistics and unencoded bytes.
-    fn key_statistics(
-        &self,
-        pages: &[(usize, usize)],
-        path: &Path,
-    ) -> Result<(ColumnIndexBuilder, Statistics, Option<i64>)> {
-        let mut runs = self.runs(path)?.into_iter().peekable();
-        let mut spans: Vec<KeySpan<'_>> = Vec::with_capacity(pages.len());
-        for &(start, end) in pages {
-            let mut left = end.saturating_sub(start);
-            let mut span: Option<KeySpan<'_>> = None;
-            while left > 0 {
-                let Some((value, count)) = runs.peek_mut() else {
-                    return Err(internal(path, "has fewer rows than its pages"));
-                };
-                let take = (*count).min(left);
-                let s = span.get_or_insert(KeySpan {
-                    min: value,
-                    max: value,
-                    bytes: 0,
-                });
-                s.min = s.min.min(value);
-                s.max = s.max.max(value);
-                s.bytes += (value.len() * take) as i64;
-                *count -= take;
-                left -= take;
-                if *count == 0 {
-                    runs.next();
-                }
-            }
-            spans.push(span.ok_or_else(|| internal(path, "has an empty page"))?);
+    /// A float range's extremes as the writer reports them (of the numbers, or of the NaNs
+    /// when there are no numbers) and its NaN count.
+    fn float_extremes(&self) -> Option<(f64, f64, u64)> {
+        match self {
+            Span::F64 {
+                numbers,
+                nan_range,
+                nans,
+            } => numbers.or(*nan_range).map(|(lo, hi)| (lo, hi, *nans)),
+            Span::Key { .. } => None,
         }
-        if runs.next().is_some() {
-            return Err(internal(path, "has more rows than its pages"));
-        }
-        let mut index = ColumnIndexBuilder::new(PhysicalType::BYTE_ARRAY);
-        for s in &spans {
-            index.append(false, s.min.to_vec(), s.max.to_vec(), 0, None);
-        }
-        index.set_boundary_order(boundary_order(&spans, |a, b| {
-            (a.min.cmp(b.min), a.max.cmp(b.max))
-        }));
-        let min = spans.iter().map(|s| s.min).min();
-        let max = spans.iter().map(|s| s.max).max();
-        let statistics = ValueStatistics::new(
-            min.map(|v| ByteArray::from(v.to_vec())),
-            max.map(|v| ByteArray::from(v.to_vec())),
+    }
+}
+
+/// The union of two (min, max) ranges in IEEE 754 total order.
+fn total_order_range(a: Option<(f64, f64)>, b: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    match (a, b) {
+        (Some((lo, hi)), Some((l2, h2))) => Some((
+            if l2.total_cmp(&lo) == Ordering::Less {
+                l2
+            } else {
+                lo
+            },
+            if h2.total_cmp(&hi) == Ordering::Greater {
+                h2
+            } else {
+                hi
+            },
+        )),
+        (a, b) => a.or(b),
+    }
+}
+
+/// `job_key`'s column index, chunk statistics and unencoded bytes from its pages.
+fn key_statistics(pages: &[Span]) -> (ColumnIndexBuilder, Option<Statistics>, Option<i64>) {
+    let spans: Vec<(&[u8], &[u8], i64)> = (pages.iter())
+        .filter_map(|p| match p {
+            Span::Key { min, max, bytes } => Some((min.as_slice(), max.as_slice(), *bytes)),
+            Span::F64 { .. } => None,
+        })
+        .collect();
+    let mut index = ColumnIndexBuilder::new(PhysicalType::BYTE_ARRAY);
+    for (min, max, _) in &spans {
+        index.append(false, min.to_vec(), max.to_vec(), 0, None);
+    }
+    index.set_boundary_order(boundary_order(&spans, |a, b| (a.0.cmp(b.0), a.1.cmp(b.1))));
+    let min = spans.iter().map(|s| s.0).min();
+    let max = spans.iter().map(|s| s.1).max();
+    let statistics = min.zip(max).map(|(min, max)| {
+        let stats = ValueStatistics::new(
+            Some(ByteArray::from(min.to_vec())),
+            Some(ByteArray::from(max.to_vec())),
             None,
             Some(0),
             false,
         )
         .with_nan_count(None)
         .with_backwards_compatible_min_max(false);
-        let bytes = spans.iter().map(|s| s.bytes).sum();
-        Ok((index, Statistics::ByteArray(statistics), Some(bytes)))
-    }
+        Statistics::ByteArray(stats)
+    });
+    let bytes = spans.iter().map(|s| s.2).sum();
+    (index, statistics, Some(bytes))
+}
 
-    /// A float column: the column index and the chunk statistics.
-    fn float_statistics(
-        &self,
-        pages: &[(usize, usize)],
-        path: &Path,
-    ) -> Result<(ColumnIndexBuilder, Statistics, Option<i64>)> {
-        let mut slices: Vec<&[f64]> = Vec::with_capacity(self.columns.len());
-        for column in &self.columns {
-            let Some(values) = column.as_primitive_opt::<Float64Type>() else {
-                return Err(internal(path, "is not a Float64 column"));
-            };
-            if values.null_count() > 0 {
-                return Err(internal(path, "holds a null"));
-            }
-            slices.push(values.values());
-        }
-        let mut spans: Vec<FloatSpan> = Vec::with_capacity(pages.len());
-        let (mut slice, mut at) = (0usize, 0usize);
-        for &(start, end) in pages {
-            let mut left = end.saturating_sub(start);
-            let mut parts: Vec<&[f64]> = Vec::new();
-            while left > 0 {
-                let Some(values) = slices.get(slice) else {
-                    return Err(internal(path, "has fewer rows than its pages"));
-                };
-                let take = (values.len() - at).min(left);
-                parts.push(&values[at..at + take]);
-                at += take;
-                left -= take;
-                if at == values.len() {
-                    (slice, at) = (slice + 1, 0);
-                }
-            }
-            spans.push(float_span(&parts).ok_or_else(|| internal(path, "has an empty page"))?);
-        }
-        if slices.get(slice).is_some_and(|v| at < v.len()) || slice + 1 < slices.len() {
-            return Err(internal(path, "has more rows than its pages"));
-        }
-        let mut index = ColumnIndexBuilder::new(PhysicalType::DOUBLE);
-        for s in &spans {
-            let nans = i64::try_from(s.nans).unwrap_or(i64::MAX);
-            let (min, max) = (s.min.to_le_bytes().to_vec(), s.max.to_le_bytes().to_vec());
-            index.append(false, min, max, 0, Some(nans));
-        }
-        index.set_boundary_order(boundary_order(&spans, |a, b| {
-            (a.min.total_cmp(&b.min), a.max.total_cmp(&b.max))
-        }));
-        // The chunk's extremes from the pages', as the writer merges them: a NaN extreme only
-        // while every page so far had nothing but NaNs.
-        let mut chunk = spans[0];
-        chunk.nans = 0;
-        for s in &spans {
-            chunk.min = merge_extreme(chunk.min, s.min, Ordering::Less);
-            chunk.max = merge_extreme(chunk.max, s.max, Ordering::Greater);
-            chunk.nans += s.nans;
-        }
-        let statistics =
-            ValueStatistics::new(Some(chunk.min), Some(chunk.max), None, Some(0), false)
-                .with_nan_count(Some(chunk.nans))
-                .with_backwards_compatible_min_max(false);
-        Ok((index, Statistics::Double(statistics), None))
+/// A float column's column index and chunk statistics from its pages.
+fn float_statistics(pages: &[Span]) -> (ColumnIndexBuilder, Option<Statistics>, Option<i64>) {
+    let spans: Vec<(f64, f64, u64)> = pages.iter().filter_map(Span::float_extremes).collect();
+    let mut index = ColumnIndexBuilder::new(PhysicalType::DOUBLE);
+    for &(min, max, nans) in &spans {
+        let nans = i64::try_from(nans).unwrap_or(i64::MAX);
+        let (min, max) = (min.to_le_bytes().to_vec(), max.to_le_bytes().to_vec());
+        index.append(false, min, max, 0, Some(nans));
     }
+    index.set_boundary_order(boundary_order(&spans, |a, b| {
+        (a.0.total_cmp(&b.0), a.1.total_cmp(&b.1))
+    }));
+    // The chunk's extremes from the pages', as the writer merges them: a NaN extreme only
+    // while every page so far had nothing but NaNs.
+    let statistics = spans.first().map(|&(lo, hi, _)| {
+        let (mut min, mut max, mut nans) = (lo, hi, 0u64);
+        for &(lo, hi, n) in &spans {
+            min = merge_extreme(min, lo, Ordering::Less);
+            max = merge_extreme(max, hi, Ordering::Greater);
+            nans += n;
+        }
+        let stats = ValueStatistics::new(Some(min), Some(max), None, Some(0), false)
+            .with_nan_count(Some(nans))
+            .with_backwards_compatible_min_max(false);
+        Statistics::Double(stats)
+    });
+    (index, statistics, None)
 }
 
 /// The writer's boundary order of pages: ascending unless a page's min or max is below the
@@ -318,52 +394,39 @@ fn merge_extreme(current: f64, new: f64, wins: Ordering) -> f64 {
     }
 }
 
-/// The statistics of the rows of `parts` (None for no rows). The common case is one pass of
-/// comparisons (which skip NaN) and a NaN count; a zero extreme then takes its sign from a
-/// second look (total order puts -0 below +0), and a range of nothing but NaN takes the
-/// total-order extremes of its NaNs.
-fn float_span(parts: &[&[f64]]) -> Option<FloatSpan> {
-    let (mut min, mut max, mut nans, mut rows) = (f64::INFINITY, f64::NEG_INFINITY, 0u64, 0usize);
-    for part in parts {
-        rows += part.len();
-        for &v in part.iter() {
-            min = if v < min { v } else { min };
-            max = if v > max { v } else { max };
-            nans += u64::from(v.is_nan());
+/// The statistics of a block of floats. The common case is one pass of plain comparisons
+/// (which skip NaN) and a NaN count; a zero extreme then takes its sign from a second look
+/// (total order puts -0 below +0), and the NaNs, if any, their total-order extremes.
+fn float_span(values: &[f64]) -> Span {
+    let (mut min, mut max, mut nans) = (f64::INFINITY, f64::NEG_INFINITY, 0u64);
+    for &v in values {
+        min = if v < min { v } else { min };
+        max = if v > max { v } else { max };
+        nans += u64::from(v.is_nan());
+    }
+    let numbers = (nans as usize != values.len()).then(|| {
+        if min == 0.0 {
+            let negative = values.iter().any(|v| v.to_bits() == (-0.0f64).to_bits());
+            min = if negative { -0.0 } else { 0.0 };
         }
+        if max == 0.0 {
+            let positive = values.iter().any(|v| v.to_bits() == 0);
+            max = if positive { 0.0 } else { -0.0 };
+        }
+        (min, max)
+    });
+    let nan_range = if nans == 0 {
+        None
+    } else {
+        (values.iter().copied().filter(|v| v.is_nan()))
+            .map(|v| (v, v))
+            .reduce(|a, b| total_order_range(Some(a), Some(b)).unwrap_or(a))
+    };
+    Span::F64 {
+        numbers,
+        nan_range,
+        nans,
     }
-    if rows == 0 {
-        return None;
-    }
-    let values = || parts.iter().flat_map(|p| p.iter().copied());
-    if nans as usize == rows {
-        // Only NaNs: their extremes in total order.
-        let first = values().next()?;
-        let (min, max) = values().fold((first, first), |(lo, hi), v| {
-            (
-                if v.total_cmp(&lo) == Ordering::Less {
-                    v
-                } else {
-                    lo
-                },
-                if v.total_cmp(&hi) == Ordering::Greater {
-                    v
-                } else {
-                    hi
-                },
-            )
-        });
-        return Some(FloatSpan { min, max, nans });
-    }
-    if min == 0.0 {
-        let negative = values().any(|v| v == 0.0 && v.is_sign_negative());
-        min = if negative { -0.0 } else { 0.0 };
-    }
-    if max == 0.0 {
-        let positive = values().any(|v| v == 0.0 && v.is_sign_positive());
-        max = if positive { 0.0 } else { -0.0 };
-    }
-    Some(FloatSpan { min, max, nans })
 }
 
 fn internal(path: &Path, what: &str) -> StoreError {

@@ -366,7 +366,7 @@ impl FieldWriters {
         };
         for (at, stats) in &mut self.stats {
             if let Some(column) = columns.get(*at) {
-                stats.push(column);
+                stats.push(column, path)?;
             }
         }
         for (field, column) in fields.iter().zip(columns) {
