@@ -137,12 +137,6 @@ pub(crate) fn properties_with(
     if table == Table::Jobs {
         builder = builder.set_column_dictionary_enabled(ColumnPath::from("job_key"), false);
     }
-    // Measured values (norms, bounds, signals) almost never repeat: a dictionary for them is
-    // built, then abandoned for plain encoding, on every page. Plain from the start.
-    // The curves table's error norms are the bulk of a run's bytes and are incompressible
-    // mantissas: zstd saved 12% of bench-e3's curves (12.2 -> 10.8 MB) for about 15% of the
-    // whole run's CPU time, so they are stored uncompressed. Everything else stays zstd (the jobs
-    // table's floats halve under it).
     // The curves' and signals' job_key and float columns get their statistics from the store
     // (`ColumnStats::fill`), computed per run of a key and by plain comparisons.
     if by == StatisticsBy::Store {
@@ -153,6 +147,12 @@ pub(crate) fn properties_with(
             }
         }
     }
+    // Measured values (norms, bounds, signals) almost never repeat: a dictionary for them is
+    // built, then abandoned for plain encoding, on every page. Plain from the start.
+    // The curves table's error norms are the bulk of a run's bytes and are incompressible
+    // mantissas: zstd saved 12% of bench-e3's curves (12.2 -> 10.8 MB) for about 15% of the
+    // whole run's CPU time, so they are stored uncompressed. Everything else stays zstd (the jobs
+    // table's floats halve under it).
     for field in schema.fields() {
         if matches!(field.data_type(), DataType::Float64 | DataType::Float32) {
             let column = ColumnPath::from(field.name().as_str());
