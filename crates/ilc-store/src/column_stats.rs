@@ -35,10 +35,20 @@ use parquet::file::statistics::{Statistics, ValueStatistics};
 use crate::error::{pq_err, Result, StoreError};
 use crate::schema::Table;
 
-/// The writer's default truncation of min/max values, in statistics and in the column index.
-/// Job keys (32 hex digits) are shorter, so nothing is truncated; a longer value is refused
-/// rather than given statistics that would differ from the writer's.
-const TRUNCATE_LENGTH: usize = 64;
+/// The writer's default truncation of min/max values, in statistics and in the column index
+/// (the shorter of the two). Job keys (32 hex digits) are shorter, so nothing is truncated; a
+/// longer value is refused rather than given statistics that would differ from the writer's.
+const TRUNCATE_LENGTH: usize = {
+    use parquet::file::properties::{
+        DEFAULT_COLUMN_INDEX_TRUNCATE_LENGTH as INDEX, DEFAULT_STATISTICS_TRUNCATE_LENGTH as STATS,
+    };
+    match (INDEX, STATS) {
+        (Some(a), Some(b)) if a < b => a,
+        (_, Some(b)) => b,
+        (Some(a), None) => a,
+        (None, None) => usize::MAX,
+    }
+};
 
 /// Which statistics of a column the store computes itself, if any.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -219,12 +229,32 @@ impl ColumnStats {
                 None => return Err(internal(path, "has an empty page")),
             }
         }
-        let (index, statistics, bytes) = match self.kind {
-            Computed::Key => key_statistics(&pages),
-            Computed::F64 => float_statistics(&pages),
-        };
-        let Some(statistics) = statistics else {
+        // The chunk's statistics are its pages' merged, as the writer merges them.
+        let Some(chunk_span) = pages.iter().cloned().reduce(|a, b| a.merge(&b)) else {
             return Err(internal(path, "has no pages"));
+        };
+        let (index, statistics, bytes) = match chunk_span {
+            Span::Key { min, max, bytes } => {
+                let stats = ValueStatistics::new(
+                    Some(ByteArray::from(min)),
+                    Some(ByteArray::from(max)),
+                    None,
+                    Some(0),
+                    false,
+                )
+                .with_nan_count(None)
+                .with_backwards_compatible_min_max(false);
+                (key_index(&pages), Statistics::ByteArray(stats), Some(bytes))
+            }
+            chunk @ Span::F64 { .. } => {
+                let Some((min, max, nans)) = chunk.float_extremes() else {
+                    return Err(internal(path, "has no pages"));
+                };
+                let stats = ValueStatistics::new(Some(min), Some(max), None, Some(0), false)
+                    .with_nan_count(Some(nans))
+                    .with_backwards_compatible_min_max(false);
+                (float_index(&pages), Statistics::Double(stats), None)
+            }
         };
         close.column_index = Some(index.build().map_err(pq_err(path))?);
         close.metadata = (close.metadata.clone().into_builder())
@@ -306,39 +336,24 @@ fn total_order_range(a: Option<(f64, f64)>, b: Option<(f64, f64)>) -> Option<(f6
     }
 }
 
-/// `job_key`'s column index, chunk statistics and unencoded bytes from its pages.
-fn key_statistics(pages: &[Span]) -> (ColumnIndexBuilder, Option<Statistics>, Option<i64>) {
-    let spans: Vec<(&[u8], &[u8], i64)> = (pages.iter())
+/// `job_key`'s column index from its pages.
+fn key_index(pages: &[Span]) -> ColumnIndexBuilder {
+    let spans: Vec<(&[u8], &[u8])> = (pages.iter())
         .filter_map(|p| match p {
-            Span::Key { min, max, bytes } => Some((min.as_slice(), max.as_slice(), *bytes)),
+            Span::Key { min, max, .. } => Some((min.as_slice(), max.as_slice())),
             Span::F64 { .. } => None,
         })
         .collect();
     let mut index = ColumnIndexBuilder::new(PhysicalType::BYTE_ARRAY);
-    for (min, max, _) in &spans {
+    for (min, max) in &spans {
         index.append(false, min.to_vec(), max.to_vec(), 0, None);
     }
     index.set_boundary_order(boundary_order(&spans, |a, b| (a.0.cmp(b.0), a.1.cmp(b.1))));
-    let min = spans.iter().map(|s| s.0).min();
-    let max = spans.iter().map(|s| s.1).max();
-    let statistics = min.zip(max).map(|(min, max)| {
-        let stats = ValueStatistics::new(
-            Some(ByteArray::from(min.to_vec())),
-            Some(ByteArray::from(max.to_vec())),
-            None,
-            Some(0),
-            false,
-        )
-        .with_nan_count(None)
-        .with_backwards_compatible_min_max(false);
-        Statistics::ByteArray(stats)
-    });
-    let bytes = spans.iter().map(|s| s.2).sum();
-    (index, statistics, Some(bytes))
+    index
 }
 
-/// A float column's column index and chunk statistics from its pages.
-fn float_statistics(pages: &[Span]) -> (ColumnIndexBuilder, Option<Statistics>, Option<i64>) {
+/// A float column's column index from its pages.
+fn float_index(pages: &[Span]) -> ColumnIndexBuilder {
     let spans: Vec<(f64, f64, u64)> = pages.iter().filter_map(Span::float_extremes).collect();
     let mut index = ColumnIndexBuilder::new(PhysicalType::DOUBLE);
     for &(min, max, nans) in &spans {
@@ -349,21 +364,7 @@ fn float_statistics(pages: &[Span]) -> (ColumnIndexBuilder, Option<Statistics>, 
     index.set_boundary_order(boundary_order(&spans, |a, b| {
         (a.0.total_cmp(&b.0), a.1.total_cmp(&b.1))
     }));
-    // The chunk's extremes from the pages', as the writer merges them: a NaN extreme only
-    // while every page so far had nothing but NaNs.
-    let statistics = spans.first().map(|&(lo, hi, _)| {
-        let (mut min, mut max, mut nans) = (lo, hi, 0u64);
-        for &(lo, hi, n) in &spans {
-            min = merge_extreme(min, lo, Ordering::Less);
-            max = merge_extreme(max, hi, Ordering::Greater);
-            nans += n;
-        }
-        let stats = ValueStatistics::new(Some(min), Some(max), None, Some(0), false)
-            .with_nan_count(Some(nans))
-            .with_backwards_compatible_min_max(false);
-        Statistics::Double(stats)
-    });
-    (index, statistics, None)
+    index
 }
 
 /// The writer's boundary order of pages: ascending unless a page's min or max is below the
@@ -379,18 +380,6 @@ fn boundary_order<T>(pages: &[T], cmp: impl Fn(&T, &T) -> (Ordering, Ordering)) 
         (true, _) => BoundaryOrder::ASCENDING,
         (false, true) => BoundaryOrder::DESCENDING,
         (false, false) => BoundaryOrder::UNORDERED,
-    }
-}
-
-/// The running extreme `current` updated by `new` (`wins`: the ordering by which `new`
-/// replaces it): a NaN never replaces a number, a number always replaces a NaN, and otherwise
-/// the IEEE 754 total order decides.
-fn merge_extreme(current: f64, new: f64, wins: Ordering) -> f64 {
-    match (current.is_nan(), new.is_nan()) {
-        (false, true) => current,
-        (true, false) => new,
-        _ if new.total_cmp(&current) == wins => new,
-        _ => current,
     }
 }
 
